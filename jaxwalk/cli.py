@@ -1,0 +1,142 @@
+"""The `jaxwalk` command: sweep, report, bench, check.
+
+Process-wide settings live here and nowhere else (no import-time side effects in the package):
+XLA flags must be set before jax is imported, and the persistent compilation cache is turned on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+# XLA's new CPU fusion emitters blow up on the reverse pass of the unrolled Newton-Euler tree
+# (minutes to compile, ~50x slower to run); the classic emitters handle it well.
+XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
+
+
+def setup_jax(x64: bool = False) -> None:
+    """XLA flags, float64 switch and the persistent compilation cache. Call before using jax."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_use_fusion_emitters" not in flags:
+        os.environ["XLA_FLAGS"] = (flags + " " + XLA_FLAGS).strip()
+    import jax
+
+    cache = os.environ.get("JAXWALK_CACHE", str(Path.home() / ".cache" / "jaxwalk" / "xla"))
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    if x64:
+        jax.config.update("jax_enable_x64", True)
+
+
+def cmd_check(args) -> int:
+    """Print the robot and check the dynamics against MuJoCo C on random states."""
+    setup_jax(x64=True)
+    import mujoco
+    import numpy as np
+
+    from jaxwalk.dynamics import stance_dynamics_jit
+    from jaxwalk.robot import load_robot
+
+    robot = load_robot(args.robot)
+    print(robot.describe())
+    rng = np.random.default_rng(0)
+    lo, hi = robot.angle_limit.T
+    q = rng.uniform(lo + 0.05, hi - 0.05, (8, 12))
+    qd, qdd = rng.uniform(-2, 2, (8, 12)), rng.uniform(-20, 20, (8, 12))
+    m = robot.mj_model
+    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+    d = mujoco.MjData(m)
+    worst = 0.0
+    for stance in ("left", "right"):
+        out = stance_dynamics_jit(robot, q, qd, qdd, stance)
+        pt = robot.sole[stance]
+        for i in range(len(q)):
+            d.qpos[:], d.qvel[:], d.qacc[:] = out.qpos[i], out.qvel[i], out.qacc[i]
+            mujoco.mj_inverse(m, d)
+            x = d.xpos[pt.body] + d.xmat[pt.body].reshape(3, 3) @ pt.offset
+            jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+            mujoco.mj_jac(m, d, jp, jr, x, pt.body)
+            full = np.zeros(m.nv)
+            full[robot.leg_dofs] = out.tau[i]
+            rhs = full + np.vstack([jp, jr]).T @ np.asarray(out.wrench[i])
+            rows = np.r_[0:6, robot.leg_dofs]
+            worst = max(worst, np.abs(rhs - d.qfrc_inverse)[rows].max() / np.abs(d.qfrc_inverse).max())
+    print(f"dynamics check against mj_inverse (16 random states, both stances): "
+          f"max relative error {worst:.2e}")
+    return 0 if worst < 1e-8 else 1
+
+
+def cmd_bench(args) -> int:
+    setup_jax()
+    if args.what == "dynamics":
+        from jaxwalk.bench import bench_dynamics
+
+        bench_dynamics(starts=args.starts, via=args.via, repeats=args.repeats,
+                       out=args.out or "results/bench/dynamics.json")
+        return 0
+    from jaxwalk.search import bench_search
+
+    bench_search(config=args.config, starts=args.starts, out=args.out or "results/bench/search.json")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from jaxwalk.config import ConfigError, load_sweep
+
+    try:
+        cases = load_sweep(args.config, starts=args.starts, seed=args.seed)
+    except ConfigError as e:
+        print(f"jaxwalk sweep: {e}", file=sys.stderr)
+        return 2
+    for c in cases:
+        print(f"case {c.name}: stride {c.stride} m, width {c.width} m, step time {c.step_time} s, "
+              f"{c.n_ctrl} control points per joint, {c.n_starts} starts")
+    # The global search lands with issue 3; until then the sweep checks the robot's dynamics.
+    args.robot = cases[0].robot
+    return cmd_check(args)
+
+
+def cmd_report(args) -> int:
+    from jaxwalk.report import report_dir
+
+    for p in report_dir(Path(args.dir)):
+        print(p)
+    return 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="jaxwalk", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    s = sub.add_parser("sweep", help="global search for every case of a sweep file")
+    s.add_argument("config", help="TOML sweep file, e.g. sweeps/paper.toml")
+    s.add_argument("--out", default="out", help="output folder (one subfolder per case)")
+    s.add_argument("--starts", type=int, default=None, help="override n_starts of every case")
+    s.add_argument("--seed", type=int, default=None, help="override seed of every case")
+    s.set_defaults(fn=cmd_sweep)
+    r = sub.add_parser("report", help="rebuild figures and summary.md from saved files")
+    r.add_argument("dir")
+    r.set_defaults(fn=cmd_report)
+    b = sub.add_parser("bench", help="benchmarks, written as JSON under results/bench/")
+    b.add_argument("what", choices=["dynamics", "search"])
+    b.add_argument("--starts", type=int, default=500)
+    b.add_argument("--via", type=int, default=48)
+    b.add_argument("--repeats", type=int, default=5)
+    b.add_argument("--config", default="sweeps/paper.toml")
+    b.add_argument("--out", default=None)
+    b.set_defaults(fn=cmd_bench)
+    c = sub.add_parser("check", help="print a robot and check its dynamics against MuJoCo C")
+    c.add_argument("--robot", default="biped12")
+    c.set_defaults(fn=cmd_check)
+    args = p.parse_args(argv)
+    try:
+        return args.fn(args)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,541 @@
+"""Sweep configuration: TOML files under ``sweeps/`` become a list of frozen ``CaseConfig``.
+
+Config is data. Every default lives in the dataclasses below; a sweep file only says what differs.
+Everything is checked here, before anything is compiled, and every problem is reported as one
+``ConfigError`` whose message names the file, the case and the key.
+
+Layout of a sweep file::
+
+    # top-level keys: defaults for every case (CaseConfig field names)
+    robot = "biped12"
+    step_time = 0.8
+
+    [constraints]            # Constraints fields
+    friction = 0.6
+
+    [solver]                 # Solver fields
+    dtype = "float32"
+
+    [[case]]                 # one table per case
+    name = "paper"           # required, unique, a safe folder name
+    stride = 0.30
+
+    [case.constraints]       # merged key by key over the top-level [constraints]
+    zmp_margin = 0.02
+
+A file without any ``[[case]]`` is one case named after the file's stem.
+
+TOML has no null: leave ``knee_range`` out to use the model's knee limits.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import os
+import re
+import tomllib
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "INIT_STRATEGIES",
+    "CaseConfig",
+    "ConfigError",
+    "Constraints",
+    "Solver",
+    "check_against_robot",
+    "load_sweep",
+]
+
+INIT_STRATEGIES = ("line", "arc")
+"""Initial-guess strategies: ``line`` (the paper's straight line between start and end
+configuration) and ``arc`` (IK along a lifted swing-foot arc, our stand-in for the paper's RRT)."""
+
+DTYPES = ("float32", "float64")
+
+
+class ConfigError(ValueError):
+    """An invalid sweep file or value. The message names the file, the case and the key."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Constraints:
+    """Constraint settings (problem.md, paper eq. 9-16). Lengths in m.
+
+    Attributes:
+        knee_distance: least 3-D distance between the knee centres, m (eq. 10).
+        ankle_distance: least 3-D distance between the ankle centres, m (eq. 10).
+        floor_clearance: h_c, height of the virtual floor between the footprints, m (eq. 12).
+        floor_ramp: length of the linear ramps of the virtual floor, m.
+        footprint_margin: the start and end footprints, where the virtual floor is 0, are grown
+            by this much on every side, m.
+        friction: mu, friction coefficient of the friction cone (eq. 13).
+        torsion_radius: kappa, effective radius for the torsional friction, m (eq. 13).
+        zmp_margin: the sole rectangle is shrunk by this much on each side for the ZMP
+            constraint, m (eq. 14).
+        speed_scale: multiplies the robot's joint speed limits.
+        torque_scale: multiplies the robot's joint torque limits.
+        knee_range: optional ``(lo, hi)`` knee angle limit in rad that replaces the model's
+            (the paper used an artificially restrictive knee range, Section V); ``None`` keeps
+            the model's limit.
+    """
+
+    knee_distance: float = 0.10
+    ankle_distance: float = 0.10
+    floor_clearance: float = 0.03
+    floor_ramp: float = 0.05
+    footprint_margin: float = 0.01
+    friction: float = 0.6
+    torsion_radius: float = 0.05
+    zmp_margin: float = 0.02
+    speed_scale: float = 1.0
+    torque_scale: float = 1.0
+    knee_range: tuple[float, float] | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Solver:
+    """Augmented-Lagrangian solver settings.
+
+    Attributes:
+        max_outer: outer (multiplier and penalty update) iterations.
+        max_inner: inner minimiser iterations per outer iteration.
+        tol: convergence tolerance, each constraint in its own unit (m, rad, rad/s, N m, N).
+        dtype: ``"float32"`` or ``"float64"``, the solve's floating-point type.
+        cost_samples: samples per step of the dense grid on which the exact cost is
+            integrated (>= 200).
+    """
+
+    max_outer: int = 30
+    max_inner: int = 100
+    tol: float = 1e-3
+    dtype: str = "float32"
+    cost_samples: int = 401
+
+
+@dataclasses.dataclass(frozen=True)
+class CaseConfig:
+    """One case of a sweep: one gait, one global search. Its name is its output folder.
+
+    Attributes:
+        name: case name, a safe folder name (letters, digits, ``.``, ``_``, ``-``).
+        robot: a robot name under ``assets/`` or a path to a ``robot.toml``.
+        stride: l, the swing sole moves from x = -l to x = +l, m.
+        width: w, lateral distance between the soles, m.
+        step_time: t_f, duration of one step (single support), s.
+        n_ctrl: Np, B-spline control points per joint (>= 6).
+        n_via: N_v, via points at which the path constraints are enforced (>= 2).
+        n_starts: starts of the global search (>= 1).
+        seed: seed of the random start configurations.
+        init: initial-guess strategy, one of ``INIT_STRATEGIES``.
+        periodic: periodic gait (eq. 19); ``False`` fixes start and end configurations.
+        constraints: constraint settings.
+        solver: solver settings.
+    """
+
+    name: str
+    robot: str = "biped12"
+    stride: float = 0.30
+    width: float = 0.18
+    step_time: float = 0.8
+    n_ctrl: int = 12
+    n_via: int = 48
+    n_starts: int = 500
+    seed: int = 0
+    init: str = "arc"
+    periodic: bool = True
+    constraints: Constraints = Constraints()
+    solver: Solver = Solver()
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved config as JSON-able data (``config`` in run.json).
+
+        Nested tables stay nested (``constraints``, ``solver``); ``knee_range`` is a list or
+        ``None``.
+        """
+        d = dataclasses.asdict(self)
+        knee_range = d["constraints"]["knee_range"]
+        if knee_range is not None:
+            d["constraints"]["knee_range"] = list(knee_range)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], *, source: str = "config") -> CaseConfig:
+        """Rebuild a case from ``to_dict()`` output (e.g. run.json's ``config``), checked as a
+        sweep file would be. Missing keys take their defaults.
+
+        Args:
+            d: mapping as written by ``to_dict``.
+            source: named in error messages.
+
+        Raises:
+            ConfigError: unknown key, wrong type or impossible value.
+        """
+        d = dict(d)
+        if "name" not in d:
+            raise ConfigError(f"{source}: missing required key 'name'")
+        name = _check_value(_CASE_RULES, "name", d.pop("name"), source)
+        return _build(name, _parse_table(d, f"{source}: case '{name}'"))
+
+
+# --- checkers: each takes a raw TOML value, returns it normalised or raises _Bad -------------
+
+
+class _Bad(Exception):
+    """A value failed a check; the message lacks the location, which the caller adds."""
+
+
+Check = Callable[[Any], Any]
+
+
+def _show(v: Any) -> str:
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return repr(v)
+    return f"{v!r} ({type(v).__name__})"
+
+
+def _bounds(v: float, gt: float | None, ge: float | None, lt: float | None, note: str) -> None:
+    tail = f" ({note})" if note else ""
+    if gt is not None and not v > gt:
+        raise _Bad(f"must be > {gt!r}, got {v!r}{tail}")
+    if ge is not None and not v >= ge:
+        raise _Bad(f"must be >= {ge!r}, got {v!r}{tail}")
+    if lt is not None and not v < lt:
+        raise _Bad(f"must be < {lt!r}, got {v!r}{tail}")
+
+
+def _number(*, gt: float | None = None, ge: float | None = None, note: str = "") -> Check:
+    def check(v: Any) -> float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise _Bad(f"must be a number, got {_show(v)}")
+        if not math.isfinite(v):
+            raise _Bad(f"must be finite, got {v!r}")
+        _bounds(v, gt, ge, None, note)
+        return float(v)
+
+    return check
+
+
+def _integer(*, ge: int | None = None, lt: int | None = None, note: str = "") -> Check:
+    def check(v: Any) -> int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise _Bad(f"must be an integer, got {_show(v)}")
+        _bounds(v, None, ge, lt, note)
+        return v
+
+    return check
+
+
+def _choice(*options: str) -> Check:
+    def check(v: Any) -> str:
+        if not isinstance(v, str) or v not in options:
+            allowed = ", ".join(repr(o) for o in options)
+            raise _Bad(f"must be one of {allowed}, got {_show(v)}")
+        return v
+
+    return check
+
+
+def _string(v: Any) -> str:
+    if not isinstance(v, str) or not v:
+        raise _Bad(f"must be a non-empty string, got {_show(v)}")
+    return v
+
+
+def _boolean(v: Any) -> bool:
+    if not isinstance(v, bool):
+        raise _Bad(f"must be true or false, got {_show(v)}")
+    return v
+
+
+_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
+
+
+def _name(v: Any) -> str:
+    if not isinstance(v, str) or not _NAME_RE.fullmatch(v):
+        raise _Bad(
+            f"must be a safe folder name (a letter or digit, then letters, digits, '.', '_', '-';"
+            f" at most 100 characters), got {_show(v)}"
+        )
+    return v
+
+
+def _knee_range(v: Any) -> tuple[float, float] | None:
+    if v is None:  # only from to_dict() data: TOML has no null
+        return None
+    if not (
+        isinstance(v, (list, tuple))
+        and len(v) == 2
+        and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+        and all(math.isfinite(x) for x in v)
+    ):
+        raise _Bad(f"must be [lo, hi] (two finite numbers, rad), got {_show(v)}")
+    lo, hi = float(v[0]), float(v[1])
+    if not lo < hi:
+        raise _Bad(f"must be [lo, hi] with lo < hi, got [{lo!r}, {hi!r}]")
+    return (lo, hi)
+
+
+_CONSTRAINT_RULES: dict[str, Check] = {
+    "knee_distance": _number(ge=0),
+    "ankle_distance": _number(ge=0),
+    "floor_clearance": _number(ge=0),
+    "floor_ramp": _number(ge=0),
+    "footprint_margin": _number(ge=0),
+    "friction": _number(gt=0),
+    "torsion_radius": _number(gt=0),
+    "zmp_margin": _number(ge=0),
+    "speed_scale": _number(gt=0),
+    "torque_scale": _number(gt=0),
+    "knee_range": _knee_range,
+}
+
+_SOLVER_RULES: dict[str, Check] = {
+    "max_outer": _integer(ge=1),
+    "max_inner": _integer(ge=1),
+    "tol": _number(gt=0),
+    "dtype": _choice(*DTYPES),
+    "cost_samples": _integer(ge=200, note="problem.md: at least 200 samples per step"),
+}
+
+_CASE_RULES: dict[str, Check] = {
+    "name": _name,
+    "robot": _string,
+    "stride": _number(ge=0),
+    "width": _number(gt=0),
+    "step_time": _number(gt=0),
+    "n_ctrl": _integer(
+        ge=6, note="each boundary fixes 3 control points of a cubic B-spline per joint"
+    ),
+    "n_via": _integer(ge=2, note="the via points include t = 0 and t = step_time"),
+    "n_starts": _integer(ge=1),
+    "seed": _integer(ge=0, lt=2**32),
+    "init": _choice(*INIT_STRATEGIES),
+    "periodic": _boolean,
+}
+
+# sub-table name -> (dataclass, rules)
+_TABLES: dict[str, tuple[type, dict[str, Check]]] = {
+    "constraints": (Constraints, _CONSTRAINT_RULES),
+    "solver": (Solver, _SOLVER_RULES),
+}
+
+
+# --- parsing ------------------------------------------------------------------------------
+
+
+def _suggest(key: str, table: str | None) -> str:
+    """A ' (did you mean ...?)' hint for an unknown key found in ``table`` (None: top level)."""
+    own = _TABLES[table][1] if table else {**_CASE_RULES, **_TABLES}
+    close = difflib.get_close_matches(key, list(own), n=1, cutoff=0.6)
+    if close:
+        return f" (did you mean '{_dotted(table, close[0])}'?)"
+    # The key exists, but in another table: most often a key written after a [table] header.
+    homes = [None, *_TABLES]
+    for home in homes:
+        if home != table and key in (_TABLES[home][1] if home else _CASE_RULES):
+            where = f"[{home}]" if home else "the top level or a [[case]]"
+            pitfall = "; in TOML every key after a table header belongs to that table"
+            pitfall = pitfall if table else ""
+            return f" (did you mean '{_dotted(home, key)}'? it belongs in {where}{pitfall})"
+    everything = [*_CASE_RULES, *(f"{t}.{k}" for t, (_, rules) in _TABLES.items() for k in rules)]
+    close = difflib.get_close_matches(_dotted(table, key), everything, n=1, cutoff=0.6)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def _dotted(table: str | None, key: str) -> str:
+    return f"{table}.{key}" if table else key
+
+
+def _check_value(
+    rules: Mapping[str, Check], key: str, value: Any, where: str, table: str | None = None
+) -> Any:
+    if key not in rules:
+        raise ConfigError(f"{where}: unknown key '{_dotted(table, key)}'{_suggest(key, table)}")
+    try:
+        return rules[key](value)
+    except _Bad as e:
+        raise ConfigError(f"{where}: key '{_dotted(table, key)}' {e}") from None
+
+
+def _parse_table(raw: Mapping[str, Any], where: str) -> dict[str, Any]:
+    """Check the keys of one table (top level or one case, ``name`` already removed).
+
+    Returns the given keys only, normalised; sub-tables as nested dicts.
+    """
+    out: dict[str, Any] = {}
+    for key, value in raw.items():
+        if key in _TABLES:
+            if not isinstance(value, dict):
+                raise ConfigError(
+                    f"{where}: key '{key}' must be a table [{key}], got {_show(value)}"
+                )
+            rules = _TABLES[key][1]
+            out[key] = {k: _check_value(rules, k, v, where, key) for k, v in value.items()}
+        elif key == "name":
+            raise ConfigError(f"{where}: key 'name' belongs in a [[case]] table")
+        else:
+            out[key] = _check_value(_CASE_RULES, key, value, where)
+    return out
+
+
+def _build(name: str, settings: Mapping[str, Any]) -> CaseConfig:
+    settings = dict(settings)
+    tables = {t: cls(**settings.pop(t, {})) for t, (cls, _) in _TABLES.items()}
+    return CaseConfig(name=name, **settings, **tables)
+
+
+def _merge(defaults: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    merged = {**defaults, **over}
+    for t in _TABLES:
+        merged[t] = {**defaults.get(t, {}), **over.get(t, {})}
+    return merged
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such sweep file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a sweep file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path}: cannot read: {e}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:  # the message gives line and column
+        raise ConfigError(f"{path}: TOML syntax error: {e}") from None
+
+
+def load_sweep(
+    path: str | os.PathLike[str], *, starts: int | None = None, seed: int | None = None
+) -> list[CaseConfig]:
+    """Read and check a sweep file.
+
+    Args:
+        path: the TOML file (layout in the module docstring).
+        starts: if given (``--starts``), replaces ``n_starts`` of every case.
+        seed: if given (``--seed``), replaces ``seed`` of every case.
+
+    Returns:
+        The cases in file order, every default filled in.
+
+    Raises:
+        ConfigError: missing file, TOML syntax error, unknown key (with a suggestion), wrong
+            type or impossible value; the message names the file, the case and the key.
+    """
+    path = Path(path)
+    raw = _read_toml(path)
+    cases_raw = raw.pop("case", None)
+    defaults = _parse_table(raw, str(path))
+
+    if cases_raw is None:
+        try:
+            stem = _name(path.stem)
+        except _Bad as e:
+            raise ConfigError(
+                f"{path}: a file without [[case]] is one case named after the file, but the"
+                f" name {e}; add a [[case]] table with a name"
+            ) from None
+        cases_raw = [{"name": stem}]
+    elif not (
+        cases_raw and isinstance(cases_raw, list) and all(isinstance(c, dict) for c in cases_raw)
+    ):
+        raise ConfigError(f"{path}: key 'case' must be one or more [[case]] tables")
+
+    overrides: dict[str, Any] = {}
+    for option, key, value in (("--starts", "n_starts", starts), ("--seed", "seed", seed)):
+        if value is not None:
+            try:
+                overrides[key] = _CASE_RULES[key](value)
+            except _Bad as e:
+                raise ConfigError(f"command line: {option} {e}") from None
+
+    cases: list[CaseConfig] = []
+    seen: dict[str, int] = {}
+    for i, case_raw in enumerate(cases_raw, start=1):
+        case_raw = dict(case_raw)
+        if "name" not in case_raw:
+            raise ConfigError(f"{path}: case #{i}: missing required key 'name'")
+        name = _check_value(_CASE_RULES, "name", case_raw.pop("name"), f"{path}: case #{i}")
+        # Folder names: 'Fast' and 'fast' collide on case-insensitive file systems.
+        if name.casefold() in seen:
+            raise ConfigError(
+                f"{path}: case #{i}: key 'name' {name!r} is already used by case"
+                f" #{seen[name.casefold()]}; case names must be unique (they are folder names)"
+            )
+        seen[name.casefold()] = i
+        settings = _merge(defaults, _parse_table(case_raw, f"{path}: case '{name}'"))
+        cases.append(_build(name, {**settings, **overrides}))
+    return cases
+
+
+def check_against_robot(
+    case: CaseConfig,
+    *,
+    leg_reach: float,
+    hip_half_width: float,
+    sole_half_width: float,
+    knee_limits: tuple[float, float],
+    path: str | os.PathLike[str] | None = None,
+) -> None:
+    """Reject a case that the robot cannot walk, before anything compiles.
+
+    These are necessary conditions only (passing them does not make a case feasible):
+
+    - reach: at t = 0 both soles are flat on the floor, the stance sole point at (0, 0, 0) and
+      the swing sole point at (-stride, -width, 0) (at t_f, (+stride, -width, 0): the same
+      distance). The chain swing sole -> swing hip -> stance hip -> stance sole bounds their
+      distance, so it requires
+      ``sqrt(stride**2 + width**2) <= 2 * leg_reach + 2 * hip_half_width``.
+    - feet: ``width > 2 * sole_half_width``; otherwise the soles overlap sideways as the swing
+      foot passes the stance foot.
+    - ZMP: ``constraints.zmp_margin < sole_half_width``; otherwise the shrunk ZMP rectangle is
+      empty.
+    - knee: ``constraints.knee_range`` may only restrict the model's knee limits:
+      ``knee_limits[0] <= lo < hi <= knee_limits[1]``.
+
+    Args:
+        case: the case to check.
+        leg_reach: the largest distance from a hip joint centre to that leg's sole point, m
+            (biped12, straight leg: thigh + shank + ankle to sole = 0.40 + 0.40 + 0.10). An
+            upper bound is fine: it only weakens the check.
+        hip_half_width: half the distance between the two hip joint centres, m (biped12: 0.09).
+        sole_half_width: half the width of the sole rectangle, m (biped12: 0.0475).
+        knee_limits: the model's knee angle range ``(lo, hi)``, rad.
+        path: the sweep file, named in the message (optional).
+
+    Raises:
+        ConfigError: naming the case and the key.
+    """
+    where = f"{path}: case '{case.name}'" if path is not None else f"case '{case.name}'"
+    distance = math.hypot(case.stride, case.width)
+    reach = 2.0 * leg_reach + 2.0 * hip_half_width
+    if distance > reach:
+        raise ConfigError(
+            f"{where}: key 'stride' = {case.stride!r} is out of the legs' reach: the soles are"
+            f" sqrt(stride^2 + width^2) = {distance:.3f} m apart at the start of the step, more"
+            f" than 2 * leg_reach + 2 * hip_half_width = {reach:.3f} m"
+        )
+    if not case.width > 2.0 * sole_half_width:
+        raise ConfigError(
+            f"{where}: key 'width' must be > 2 * sole half width = {2.0 * sole_half_width:.4f} m"
+            f" (the feet would overlap), got {case.width!r}"
+        )
+    c = case.constraints
+    if not c.zmp_margin < sole_half_width:
+        raise ConfigError(
+            f"{where}: key 'constraints.zmp_margin' must be < the sole half width"
+            f" {sole_half_width:.4f} m (the ZMP rectangle would be empty), got {c.zmp_margin!r}"
+        )
+    if c.knee_range is not None:
+        lo, hi = c.knee_range
+        mlo, mhi = float(knee_limits[0]), float(knee_limits[1])
+        if lo < mlo or hi > mhi:
+            raise ConfigError(
+                f"{where}: key 'constraints.knee_range' = [{lo!r}, {hi!r}] rad contradicts the"
+                f" model's knee limits [{mlo!r}, {mhi!r}] rad: it may only restrict them"
+            )

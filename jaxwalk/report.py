@@ -1,0 +1,663 @@
+"""Figures and ``summary.md`` of a case, rebuilt from its saved files alone.
+
+``report_dir(out_dir)`` rewrites, in every case folder under ``out_dir``, the paper's figures
+(``histogram.png`` Fig. 7 top, ``knee_speed.png`` Fig. 4, ``swing_foot.png`` Fig. 5,
+``com_zmp.png`` Fig. 6) and ``summary.md``, from ``run.json``, ``solutions.npz`` and
+``best.npz`` (results.md). It never imports the solver or jax; figures are drawn on
+``matplotlib.figure.Figure`` objects (the Agg renderer, no pyplot, no global backend state).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+from matplotlib.ticker import MaxNLocator
+
+from jaxwalk import io
+
+__all__ = [
+    "FIGURES",
+    "ReportError",
+    "com_zmp_figure",
+    "histogram_figure",
+    "knee_speed_figure",
+    "report_case",
+    "report_dir",
+    "summary_markdown",
+    "swing_foot_figure",
+]
+
+FIGURES = ("histogram.png", "knee_speed.png", "swing_foot.png", "com_zmp.png")
+DPI = 120
+GRAVITY = 9.81  # m/s^2; only for a cost of transport that run.json lacks
+
+# Fields the figures cannot do without, per file. Everything else is optional.
+_REQUIRED = {
+    "run.json": (
+        "config.stride",
+        "config.width",
+        "config.step_time",
+        "config.constraints.zmp_margin",
+        "robot.sole.rear",
+        "robot.sole.front",
+        "robot.sole.half_width",
+        "summary",
+    ),
+    "solutions.npz": ("cost", "converged"),
+    "best.npz": (
+        "t",
+        "qvel",
+        "zmp",
+        "com",
+        "swing_sole",
+        "swing_corners",
+        "floor_x",
+        "floor_z",
+        "leg_dofs",
+    ),
+}
+
+
+class ReportError(ValueError):
+    """A case folder's files lack a field the report needs; the message names file and field."""
+
+
+def _get(d: Any, dotted: str, default: Any = None) -> Any:
+    """``d["a"]["b"]`` for ``"a.b"``, or ``default`` where any level is missing or null."""
+    for key in dotted.split("."):
+        if not isinstance(d, Mapping) or d.get(key) is None:
+            return default
+        d = d[key]
+    return d
+
+
+def _check_fields(case: Mapping[str, Any]) -> None:
+    sources = dict(zip(_REQUIRED, (case["run"], case["solutions"], case["best"]), strict=True))
+    missing = [
+        f"{name} lacks '{field}'"
+        for name, fields in _REQUIRED.items()
+        for field in fields
+        if _get(sources[name], field) is None
+    ]
+    if missing:
+        raise ReportError(f"{case['dir']}: " + "; ".join(missing))
+
+
+# --- figures ------------------------------------------------------------------------------
+
+
+def histogram_figure(
+    cost: np.ndarray,
+    converged: np.ndarray,
+    *,
+    init: np.ndarray | None = None,
+    baseline_cost: float | None = None,
+    title: str = "",
+) -> Figure:
+    """Histogram of the converged starts' costs (paper Fig. 7 top), the best one marked.
+
+    Args:
+        cost: (S,) exact energy per step of every start, J (NaN where failed).
+        converged: (S,) bool.
+        init: optional (S,) strategy name of each start; the histogram is then stacked by
+            strategy, each labelled with its convergence count.
+        baseline_cost: optional cost of the capture-point controller's gait, J, drawn dashed.
+        title: prefix of the title (the case name).
+    """
+    cost = np.asarray(cost, dtype=float)
+    ok = np.asarray(converged, dtype=bool) & np.isfinite(cost)
+    fig = Figure(figsize=(7.5, 4.5))
+    ax = fig.add_subplot()
+    if ok.any():
+        edges = np.histogram_bin_edges(cost[ok], bins=int(np.clip(2 * np.sqrt(ok.sum()), 10, 40)))
+        if init is not None:
+            init = np.asarray(init).astype(str)
+            names = list(dict.fromkeys(init.tolist()))  # first-seen order
+            groups = [cost[ok & (init == s)] for s in names]
+            labels = [
+                f"{s}: {g.size}/{np.sum(init == s)} converged"
+                for s, g in zip(names, groups, strict=True)
+            ]
+            ax.hist(groups, bins=edges, stacked=True, label=labels, edgecolor="white", lw=0.5)
+        else:
+            ax.hist(cost[ok], bins=edges, label="converged starts", edgecolor="white", lw=0.5)
+        best = int(np.flatnonzero(ok)[np.argmin(cost[ok])])
+        label = f"best: {cost[best]:.2f} J (start {best})"
+        ax.axvline(cost[best], color="red", lw=1.8, label=label)
+    else:
+        ax.text(0.5, 0.5, "no converged starts", transform=ax.transAxes, ha="center", va="center")
+    if baseline_cost is not None:
+        ax.axvline(
+            baseline_cost,
+            color="green",
+            ls="--",
+            lw=1.8,
+            label=f"capture-point controller: {baseline_cost:.2f} J",
+        )
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("energy per step (J)")
+    ax.set_ylabel("number of starts")
+    ax.set_title(f"{title}: costs of converged starts, {int(ok.sum())}/{cost.size} converged")
+    ax.grid(alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize="small", loc="best")
+    return fig
+
+
+def _knee_indices(leg_joints: Sequence[str] | None) -> tuple[int, int]:
+    """(swing, stance) leg_joints index of the knees: right (swing) and left (stance)."""
+    if leg_joints is not None and len(leg_joints) == 12:
+        knees = [i for i, n in enumerate(leg_joints) if "knee" in n.lower()]
+        if len(knees) == 2 and knees[0] < 6 <= knees[1]:
+            return knees[1], knees[0]
+    return 9, 3  # hip (3 joints), knee, ankle (2): the 4th joint of each leg
+
+
+def knee_speed_figure(
+    t: np.ndarray,
+    qvel: np.ndarray,
+    leg_dofs: np.ndarray,
+    *,
+    leg_joints: Sequence[str] | None = None,
+    speed_limit: Sequence[float] | None = None,
+    title: str = "",
+) -> Figure:
+    """Swing and stance knee speed over the step, with the speed limits (paper Fig. 4).
+
+    Args:
+        t: (K,) time, s.
+        qvel: (K, nv) whole-model velocities.
+        leg_dofs: (12,) dof index into qvel of each leg joint (left leg first).
+        leg_joints: optional (12,) joint names, for the legend.
+        speed_limit: optional (12,) effective speed limits, rad/s, drawn at +- each.
+        title: prefix of the title (the case name).
+    """
+    swing, stance = _knee_indices(leg_joints)
+    names = leg_joints if leg_joints is not None else [f"leg joint {i}" for i in range(12)]
+    fig = Figure(figsize=(7.5, 4.2))
+    ax = fig.add_subplot()
+    ax.plot(
+        t, qvel[:, int(leg_dofs[swing])], color="C0", lw=2, label=f"swing knee ({names[swing]})"
+    )
+    ax.plot(
+        t,
+        qvel[:, int(leg_dofs[stance])],
+        color="C1",
+        lw=1.2,
+        alpha=0.8,
+        label=f"stance knee ({names[stance]})",
+    )
+    if speed_limit is not None:
+        limits = sorted({float(speed_limit[swing]), float(speed_limit[stance])})
+        for lim, ls in zip(limits, ("--", ":"), strict=False):  # stance and swing may differ
+            ax.axhline(
+                lim, color="red", ls=ls, lw=1.2, label=f"speed limit (\u00b1{lim:.2f} rad/s)"
+            )
+            ax.axhline(-lim, color="red", ls=ls, lw=1.2)
+    ax.axhline(0.0, color="black", lw=0.6)
+    ax.set_xlim(float(t[0]), float(t[-1]))
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("knee joint speed (rad/s)")
+    ax.set_title(f"{title}: knee joint speed")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small", loc="upper center", bbox_to_anchor=(0.5, -0.14), ncols=3)
+    return fig
+
+
+def swing_foot_figure(
+    swing_sole: np.ndarray,
+    swing_corners: np.ndarray,
+    floor_x: np.ndarray,
+    floor_z: np.ndarray,
+    *,
+    stride: float,
+    sole: Mapping[str, float],
+    title: str = "",
+) -> Figure:
+    """Swing sole height against x with the virtual floor (paper Fig. 5).
+
+    Args:
+        swing_sole: (K, 3) world position of the swing sole point, m.
+        swing_corners: (K, C, 3) world positions of the swing sole's outline points, m.
+        floor_x, floor_z: (F,) the virtual floor's height profile along the swing foot's line, m.
+        stride: l, m: the footprints are at x = -l and x = +l.
+        sole: ``rear``, ``front`` (and ``half_width``) of the sole rectangle, m.
+        title: prefix of the title (the case name).
+    """
+    lowest = swing_corners[np.arange(swing_corners.shape[0]), np.argmin(swing_corners[..., 2], 1)]
+    floor_x, floor_z = np.asarray(floor_x, float), np.asarray(floor_z, float)
+    fig = Figure(figsize=(8, 4.2))
+    ax = fig.add_subplot()
+    ax.fill_between(floor_x, 0.0, floor_z, where=floor_z > 0, color="red", alpha=0.08, lw=0)
+    ax.plot(floor_x, floor_z, color="red", ls="--", lw=1.5, label="border of the restricted area")
+    ax.plot(swing_sole[:, 0], swing_sole[:, 2], color="C0", lw=2, label="swing sole point")
+    ax.plot(lowest[:, 0], lowest[:, 2], color="C2", lw=1.2, label="lowest point of the outline")
+    rear, front = float(sole["rear"]), float(sole["front"])
+    for k, x0 in enumerate((-stride, stride)):
+        ax.plot(
+            [x0 - rear, x0 + front],
+            [0.0, 0.0],
+            color="0.3",
+            lw=6,
+            solid_capstyle="butt",
+            label="start and end footprints" if k == 0 else None,
+        )
+    ax.axhline(0.0, color="black", lw=0.6)
+    top = max(float(np.max(swing_sole[:, 2])), float(np.max(floor_z)), float(np.max(lowest[:, 2])))
+    bottom = min(0.0, float(np.min(lowest[:, 2])))
+    pad = 0.08 * (top - bottom) + 1e-3
+    ax.set_ylim(bottom - pad, top + pad)
+    ax.set_xlim(float(floor_x.min()), float(floor_x.max()))
+    ax.set_xlabel("x, along the walking direction (m)")
+    ax.set_ylabel("swing foot height z (m)")
+    ax.set_title(f"{title}: swing foot trajectory")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small", loc="upper center", bbox_to_anchor=(0.5, -0.14), ncols=2)
+    return fig
+
+
+def _step_map(xy: np.ndarray, k: int, stride: float, width: float) -> np.ndarray:
+    """Points of the stored left-stance step, (..., 2), mapped into step k of three.
+
+    Step 1 is the mirrored step on the right sole at (stride, -width); step 2 is step 0 moved
+    forward by two strides.
+    """
+    x, y = xy[..., 0], xy[..., 1]
+    if k == 1:
+        return np.stack([stride + x, -width - y], axis=-1)
+    return np.stack([k * stride + x, y], axis=-1)
+
+
+def com_zmp_figure(
+    t: np.ndarray,
+    com: np.ndarray,
+    zmp: np.ndarray,
+    *,
+    stride: float,
+    width: float,
+    sole: Mapping[str, float],
+    zmp_margin: float,
+    title: str = "",
+) -> Figure:
+    """COM and ZMP over three consecutive steps, with the support rectangles (paper Fig. 6).
+
+    The three steps are the stored left-stance step, its mirror on the right foot, and the
+    stored step again, two strides on.
+
+    Args:
+        t: (K,) time, s, from 0 to the step time.
+        com: (K, 3) centre of mass, world (left sole frame), m.
+        zmp: (K, 2) ZMP in the stance sole frame, m.
+        stride, width: l and w, m.
+        sole: ``rear``, ``front``, ``half_width`` of the sole rectangle, m.
+        zmp_margin: the ZMP rectangle is the sole shrunk by this much on each side, m.
+        title: prefix of the title (the case name).
+    """
+    t = np.asarray(t, float)
+    step_time = float(t[-1] - t[0])
+    marks = np.arange(t[0], t[-1] + 1e-9, 0.1)
+    mark_com = np.stack([np.interp(marks, t, com[:, i]) for i in range(2)], axis=-1)
+    mark_zmp = np.stack([np.interp(marks, t, zmp[:, i]) for i in range(2)], axis=-1)
+    rear, front, half = float(sole["rear"]), float(sole["front"]), float(sole["half_width"])
+    m = float(zmp_margin)
+    outlines = {
+        "sole (support polygon)": (np.array([[-rear, -half], [front, half]]), "red", "--"),
+        f"ZMP constraint (sole less {1000 * m:.0f} mm)": (
+            np.array([[-rear + m, -half + m], [front - m, half - m]]),
+            "green",
+            "-",
+        ),
+    }
+
+    fig = Figure(figsize=(9, 7.5))
+    top, bottom = fig.subplots(2, 1, height_ratios=[2.2, 1])
+    for k in range(3):
+        first = k == 0
+        for label, (box, color, ls) in outlines.items():
+            lo, hi = np.sort(_step_map(box, k, stride, width), axis=0)
+            top.add_patch(
+                Rectangle(
+                    tuple(lo),
+                    *(hi - lo),
+                    fill=False,
+                    ec=color,
+                    ls=ls,
+                    lw=1.3,
+                    label=label if first else None,
+                )
+            )
+        c, p = _step_map(com[:, :2], k, stride, width), _step_map(zmp, k, stride, width)
+        top.plot(c[:, 0], c[:, 1], color="red", ls=":", lw=2, label="COM" if first else None)
+        top.plot(p[:, 0], p[:, 1], color="blue", lw=1.5, label="ZMP" if first else None)
+        for pts, color in ((mark_com, "red"), (mark_zmp, "blue")):
+            q = _step_map(pts, k, stride, width)
+            top.plot(
+                q[:, 0],
+                q[:, 1],
+                "x",
+                color=color,
+                ms=5,
+                label="every 100 ms" if first and color == "blue" else None,
+            )
+        x_mid = _step_map(np.array([0.5 * (front - rear), 0.0]), k, stride, width)[0]
+        side = "right" if k == 1 else "left"
+        top.text(
+            x_mid,
+            0.02,
+            f"step {k + 1}: {side} stance",
+            transform=top.get_xaxis_transform(),
+            ha="center",
+            va="bottom",
+            fontsize="small",
+        )
+    top.set_aspect("equal", adjustable="datalim")
+    top.set_xlabel("x (m)")
+    top.set_ylabel("y (m)")
+    top.set_title(f"{title}: COM and ZMP over three steps")
+    top.grid(alpha=0.3)
+    top.legend(fontsize="small", loc="upper center", bbox_to_anchor=(0.5, -0.1), ncols=6)
+
+    for k in range(3):
+        bottom.plot(t + k * step_time, com[:, 2], color="red", lw=1.5)
+        if k:
+            bottom.axvline(k * step_time, color="0.5", ls=":", lw=1)
+    bottom.set_xlim(float(t[0]), float(t[0]) + 3 * step_time)
+    bottom.set_xlabel("time (s)")
+    bottom.set_ylabel("COM height (m)")
+    bottom.set_title("COM height (dotted: support changes)", fontsize="medium")
+    bottom.grid(alpha=0.3)
+    fig.set_layout_engine("constrained")
+    return fig
+
+
+# --- summary.md ---------------------------------------------------------------------------
+
+
+def _fmt(x: Any, template: str = "{:.4g}") -> str | None:
+    """``template.format(x)``, e.g. ``"{:.2f} J"``; None for a missing or non-finite number."""
+    if x is None or isinstance(x, bool) or not isinstance(x, (int, float, np.number)):
+        return None if x is None else str(x)
+    return template.format(x) if np.isfinite(x) else None
+
+
+def _join(*parts: str | None) -> str | None:
+    return ", ".join(p for p in parts if p) or None
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[Any]], align: str = "") -> list[str]:
+    """Markdown table lines; rows whose last cell is None are left out."""
+    rule = ["---:" if a == "r" else "---" for a in (align or "l" * len(header))]
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(rule) + " |"]
+    for row in rows:
+        if row[-1] is not None:
+            lines.append("| " + " | ".join("-" if v is None else str(v) for v in row) + " |")
+    return lines + [""]
+
+
+def _rate(k: Any, n: Any) -> str:
+    return f"{100.0 * k / n:.1f} %" if isinstance(n, (int, float)) and n else "-"
+
+
+def _convergence(
+    summary: Mapping[str, Any], solutions: Mapping[str, np.ndarray], ok: np.ndarray
+) -> dict[str, dict[str, Any]]:
+    """Per-strategy counts: run.json's ``summary.convergence``, else from ``init`` (S,)."""
+    convergence = _get(summary, "convergence")
+    if convergence is not None or "init" not in solutions:
+        return convergence or {}
+    init = np.asarray(solutions["init"]).astype(str)
+    cost = np.asarray(solutions["cost"], dtype=float)
+    out = {}
+    for s in dict.fromkeys(init.tolist()):
+        mine = ok & (init == s)
+        out[s] = {
+            "n_starts": int(np.sum(init == s)),
+            "n_converged": int(mine.sum()),
+            "best_cost": float(cost[mine].min()) if mine.any() else None,
+        }
+    return out
+
+
+def summary_markdown(run: Mapping[str, Any], solutions: Mapping[str, np.ndarray]) -> str:
+    """The case's ``summary.md``: a table a person reads first, then the details.
+
+    Args:
+        run: run.json's content.
+        solutions: solutions.npz's arrays (``cost``, ``converged``; ``max_violation`` and
+            ``init`` are used where present).
+
+    Fields missing from run.json are left out.
+    """
+    cfg, robot = run.get("config", {}), run.get("robot", {})
+    summary, timing = run.get("summary", {}), run.get("timing", {})
+    name = _get(cfg, "name", "case")
+    cost = np.asarray(solutions["cost"], dtype=float)
+    ok = np.asarray(solutions["converged"], dtype=bool) & np.isfinite(cost)
+    n_starts, n_conv = cost.size, int(ok.sum())
+
+    stride, width, step_time = (_get(cfg, k) for k in ("stride", "width", "step_time"))
+    mass = _get(robot, "mass")
+    best_cost = _get(summary, "best_cost", float(cost[ok].min()) if n_conv else None)
+    best_index = _get(summary, "best_index")
+    cot = _get(summary, "cost_of_transport")
+    if cot is None and None not in (best_cost, mass, stride) and mass * stride > 0:
+        cot = best_cost / (mass * GRAVITY * stride)
+    power = best_cost / step_time if best_cost is not None and step_time else None
+    baseline = _get(summary, "baseline_cost")
+    viol = solutions.get("max_violation")
+    best_viol = None
+    if viol is not None and isinstance(best_index, int) and 0 <= best_index < len(viol):
+        best_viol = float(viol[best_index])
+
+    robot_cell = _join(
+        _get(cfg, "robot"), _get(robot, "mjcf") and f"`{robot['mjcf']}`", _fmt(mass, "{:.1f} kg")
+    )
+    gait = _join(
+        _fmt(stride, "stride {:.3f} m"),
+        _fmt(width, "width {:.3f} m"),
+        _fmt(step_time, "step time {:.3f} s"),
+        _fmt(stride / step_time if stride is not None and step_time else None, "speed {:.3f} m/s"),
+    )
+    periodic = _get(cfg, "periodic")
+    params = _join(
+        _fmt(_get(cfg, "n_ctrl"), "{:d} control points per joint"),
+        _fmt(_get(cfg, "n_via"), "{:d} via points"),
+        _get(cfg, "init") and f"init {cfg['init']}",
+        None if periodic is None else ("periodic" if periodic else "fixed ends"),
+        _fmt(_get(cfg, "seed"), "seed {:d}"),
+    )
+    best_cell = "no converged start"
+    if _fmt(best_cost):
+        best_cell = f"**{best_cost:.2f} J/step**"
+        best_cell += f" (start {best_index})" if best_index is not None else ""
+    baseline_cell = _fmt(baseline, "{:.2f} J/step")
+    if baseline_cell and best_cost is not None and baseline > 0:
+        baseline_cell += f"; the best gait costs {100.0 * best_cost / baseline:.0f} % of it"
+
+    lines = [f"# {name}: energy-optimal walking gait", ""]
+    lines += _table(
+        ("item", "value"),
+        [
+            ("case", f"`{name}`"),
+            ("robot", robot_cell),
+            ("gait", gait),
+            ("best cost", best_cell),
+            ("cost of transport", _fmt(cot, "{:.4f} (E / (m g stride))")),
+            ("mean power", _fmt(power, "{:.1f} W (best cost / step time)")),
+            ("converged", f"{n_conv} / {n_starts} ({_rate(n_conv, n_starts)})"),
+            ("capture-point controller", baseline_cell),
+            ("largest constraint violation of the best", _fmt(best_viol, "{:.2e}")),
+            ("parameterisation", params),
+        ],
+    )
+
+    convergence = _convergence(summary, solutions, ok)
+    if convergence:
+        lines += ["## Convergence by initial guess", ""]
+        lines += _table(
+            ("strategy", "starts", "converged", "rate", "best cost (J/step)"),
+            [
+                (
+                    s,
+                    c.get("n_starts"),
+                    c.get("n_converged"),
+                    _rate(c.get("n_converged", 0), c.get("n_starts")),
+                    _fmt(c.get("best_cost"), "{:.2f}") or "-",
+                )
+                for s, c in convergence.items()
+            ],
+            "lrrrr",
+        )
+
+    if n_conv:
+        lines += ["## Converged costs (J/step)", ""]
+        quartiles = np.percentile(cost[ok], [0, 25, 50, 75, 100])
+        lines += _table(
+            ("converged", "min", "25 %", "median", "75 %", "max"),
+            [(n_conv, *(f"{v:.2f}" for v in quartiles))],
+            "rrrrrr",
+        )
+
+    margins = _get(summary, "constraint_margins")
+    if margins:
+        lines += [
+            "## Constraint margins of the best solution",
+            "",
+            (
+                "max violation: the largest violation (0 where the group holds); min margin: the"
+                " smallest distance to a bound (negative where violated)."
+            ),
+            "",
+        ]
+        lines += _table(
+            ("group", "max violation", "min margin", "unit"),
+            [
+                (
+                    g,
+                    _fmt(m.get("max_violation"), "{:.3g}"),
+                    _fmt(m.get("min_margin"), "{:.3g}"),
+                    m.get("unit", ""),
+                )
+                for g, m in margins.items()
+            ],
+            "lrrl",
+        )
+
+    iterations = _get(timing, "iterations", {})
+    timing_rows = [
+        ("wall", _fmt(_get(timing, "wall_s"), "{:.1f} s")),
+        ("compile", _fmt(_get(timing, "compile_s"), "{:.1f} s")),
+        ("solve", _fmt(_get(timing, "solve_s"), "{:.1f} s")),
+        ("outer iterations", _get(iterations, "outer")),
+        ("inner iterations", _get(iterations, "inner")),
+        ("device", _get(timing, "device")),
+        ("dtype", _get(timing, "dtype")),
+    ]
+    if any(v is not None for _, v in timing_rows):
+        lines += ["## Timing", ""] + _table(("item", "value"), timing_rows)
+
+    versions = _get(summary, "versions")
+    if versions:
+        lines += ["## Versions", ""] + _table(("package", "version"), list(versions.items()))
+
+    lines += ["## Figures", ""] + [f"![{f[:-4]}]({f})" for f in FIGURES] + [""]
+    return "\n".join(lines)
+
+
+# --- entry points -------------------------------------------------------------------------
+
+
+def report_case(case_dir: str | os.PathLike[str]) -> list[Path]:
+    """Rewrite the figures and summary.md of one case folder from its saved files.
+
+    Args:
+        case_dir: a folder holding run.json, solutions.npz and best.npz.
+
+    Returns:
+        The files written: ``FIGURES`` then ``summary.md``, in ``case_dir``.
+
+    Raises:
+        FileNotFoundError: a file is missing (named); ReportError: a needed field is missing.
+    """
+    case = io.read_case(case_dir)
+    _check_fields(case)
+    run, sol, best, folder = case["run"], case["solutions"], case["best"], case["dir"]
+    cfg, robot = run["config"], run["robot"]
+    title = _get(cfg, "name", folder.name)
+    speed_limit = _get(robot, "speed_limit")
+    if speed_limit is not None:  # the optimisation's limit: the model's times speed_scale
+        speed_limit = np.asarray(speed_limit, float) * _get(cfg, "constraints.speed_scale", 1.0)
+
+    def figures():  # one at a time: each is saved and dropped before the next is drawn
+        yield histogram_figure(
+            sol["cost"],
+            sol["converged"],
+            init=sol.get("init"),
+            baseline_cost=_get(run, "summary.baseline_cost"),
+            title=title,
+        )
+        yield knee_speed_figure(
+            best["t"],
+            best["qvel"],
+            best["leg_dofs"],
+            leg_joints=_get(robot, "leg_joints"),
+            speed_limit=speed_limit,
+            title=title,
+        )
+        yield swing_foot_figure(
+            best["swing_sole"],
+            best["swing_corners"],
+            best["floor_x"],
+            best["floor_z"],
+            stride=cfg["stride"],
+            sole=robot["sole"],
+            title=title,
+        )
+        yield com_zmp_figure(
+            best["t"],
+            best["com"],
+            best["zmp"],
+            stride=cfg["stride"],
+            width=cfg["width"],
+            sole=robot["sole"],
+            zmp_margin=cfg["constraints"]["zmp_margin"],
+            title=title,
+        )
+
+    written = [
+        io.save_figure(fig, folder / name, dpi=DPI)
+        for name, fig in zip(FIGURES, figures(), strict=True)
+    ]
+    written.append(io.write_text(folder / "summary.md", summary_markdown(run, sol)))
+    return written
+
+
+def report_dir(out_dir: str | os.PathLike[str]) -> list[Path]:
+    """Rewrite the report of every case folder (a subfolder with run.json) under ``out_dir``.
+
+    ``out_dir`` may itself be a case folder. Folders without run.json (cases an interrupted
+    sweep has not finished) are skipped.
+
+    Returns:
+        Every file written, case by case.
+
+    Raises:
+        FileNotFoundError: ``out_dir`` is missing, holds no case folder, or a case folder lacks
+            a file (named); ReportError: a needed field is missing (named).
+    """
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        raise FileNotFoundError(f"{out_dir}: no such folder")
+    if (out_dir / "run.json").is_file():
+        cases = [out_dir]
+    else:
+        cases = sorted(p for p in out_dir.iterdir() if (p / "run.json").is_file())
+    if not cases:
+        raise FileNotFoundError(f"{out_dir}: no case folders (no */run.json)")
+    return [path for case_dir in cases for path in report_case(case_dir)]

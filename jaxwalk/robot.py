@@ -1,0 +1,301 @@
+"""Robot loading: a floating-base biped MJCF plus its robot spec (robot.toml).
+
+Names become index arrays here, once; nothing inside jit looks a name up. The robot spec format
+is described in assets/README.md and ../shared/spec/robot.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+ASSETS = Path(__file__).resolve().parent.parent / "assets"
+SIDES = ("left", "right")
+
+
+class RobotError(ValueError):
+    """A robot spec or MJCF that cannot be used; the message names the file and the item."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Point:
+    """A point fixed on a body: `offset` (3,) m in the body frame, `rot` (3, 3) frame axes."""
+
+    body: int
+    offset: np.ndarray
+    rot: np.ndarray
+    name: str
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Robot:
+    """A loaded biped. Hashable by identity, so it can be a static argument of jit.
+
+    Leg arrays are in `leg_joints` order: left leg hip to foot, then right leg hip to foot.
+
+    Attributes:
+      name: robot name (folder under assets/ or the spec's stem).
+      spec_path: the robot.toml it came from.
+      mjcf_path: the MJCF file.
+      mj_model: the MuJoCo model (contacts are irrelevant: the optimisation never collides).
+      mjx_model: the same model on MJX.
+      leg_joints: 12 joint names.
+      leg_qpos, leg_dofs: (12,) int, qpos and dof address of each leg joint.
+      mirror_index: (12,) int, the mirror partner of each leg joint (left i <-> right i).
+      mirror_sign: (12,) +-1, sign flip under left/right mirroring (eq. 19).
+      angle_limit: (12, 2) rad. speed_limit: (12,) rad/s. torque_limit: (12, 2) N m.
+      sole: {"left": Point, "right": Point}, the sole point and frame of each foot.
+      sole_rect: (rear, front, half_width) m, the sole rectangle relative to the sole point.
+      collision: {"left_knee", "right_knee", "left_ankle", "right_ankle"} -> Point.
+      locked_qpos: (nq,) nominal whole-model qpos for joints that are not leg joints.
+      mass: total mass, kg. root_body: the free-joint body id.
+    """
+
+    name: str
+    spec_path: Path
+    mjcf_path: Path
+    mj_model: mujoco.MjModel
+    mjx_model: object
+    leg_joints: tuple
+    leg_qpos: np.ndarray
+    leg_dofs: np.ndarray
+    mirror_index: np.ndarray
+    mirror_sign: np.ndarray
+    angle_limit: np.ndarray
+    speed_limit: np.ndarray
+    torque_limit: np.ndarray
+    sole: dict
+    sole_rect: tuple
+    collision: dict
+    locked_qpos: np.ndarray
+    mass: float
+    root_body: int
+
+    @property
+    def sole_corners(self) -> np.ndarray:
+        """(8, 3) sole outline points in the sole frame: 4 corners then 4 edge midpoints."""
+        rear, front, hw = self.sole_rect
+        xs, ys = (-rear, front), (-hw, hw)
+        corners = [(x, y, 0.0) for x in xs for y in ys]
+        mids = [(-rear, 0.0, 0.0), (front, 0.0, 0.0), ((front - rear) / 2, -hw, 0.0),
+                ((front - rear) / 2, hw, 0.0)]
+        return np.array(corners + mids)
+
+    def mirror(self, q: np.ndarray) -> np.ndarray:
+        """Left/right mirror of leg values (..., 12): swap legs, flip roll and yaw."""
+        return np.asarray(q)[..., self.mirror_index] * self.mirror_sign
+
+    def describe(self) -> str:
+        lines = [f"robot {self.name}: {self.mjcf_path}", f"  mass {self.mass:.2f} kg, "
+                 f"nq {self.mj_model.nq}, nv {self.mj_model.nv}, bodies {self.mj_model.nbody}"]
+        for k, n in enumerate(self.leg_joints):
+            lo, hi = self.angle_limit[k]
+            tl = self.torque_limit[k]
+            lines.append(f"  {n:18s} range [{lo:+.2f}, {hi:+.2f}] rad  speed {self.speed_limit[k]:.2f}"
+                         f" rad/s  torque [{tl[0]:+.0f}, {tl[1]:+.0f}] N m  mirror "
+                         f"{'-' if self.mirror_sign[k] < 0 else '+'}{self.leg_joints[self.mirror_index[k]]}")
+        return "\n".join(lines)
+
+
+def _resolve(name_or_path) -> Path:
+    p = Path(name_or_path)
+    if p.suffix == ".toml":
+        return p
+    if p.is_dir():
+        return p / "robot.toml"
+    cand = ASSETS / str(name_or_path) / "robot.toml"
+    if cand.exists() or not p.exists():
+        return cand
+    return p
+
+
+def _point(model, spec, where: str, file: Path) -> Point:
+    if not isinstance(spec, dict) or not ({"site"} <= spec.keys() or {"body"} <= spec.keys()):
+        raise RobotError(f"{file}: {where} must be {{site = NAME}} or {{body = NAME, offset = [x, y, z]}}")
+    if "site" in spec:
+        sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, spec["site"])
+        if sid < 0:
+            raise RobotError(f"{file}: {where}: site '{spec['site']}' is not in the MJCF")
+        rot = _quat2mat(model.site_quat[sid])
+        return Point(int(model.site_bodyid[sid]), model.site_pos[sid].copy(), rot, spec["site"])
+    bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, spec["body"])
+    if bid < 0:
+        raise RobotError(f"{file}: {where}: body '{spec['body']}' is not in the MJCF")
+    off = np.asarray(spec.get("offset", [0.0, 0.0, 0.0]), dtype=float)
+    if off.shape != (3,):
+        raise RobotError(f"{file}: {where}: offset must be 3 numbers")
+    return Point(bid, off, np.eye(3), spec["body"])
+
+
+def _quat2mat(q) -> np.ndarray:
+    out = np.zeros(9)
+    mujoco.mju_quat2Mat(out, np.asarray(q, dtype=float))
+    return out.reshape(3, 3)
+
+
+def _get(table, key, file, where, typ=None):
+    if key not in table:
+        raise RobotError(f"{file}: missing key '{where}{key}'")
+    v = table[key]
+    if typ is not None and not isinstance(v, typ):
+        raise RobotError(f"{file}: key '{where}{key}' has the wrong type ({type(v).__name__})")
+    return v
+
+
+_SPEC_KEYS = {"mjcf", "legs", "sole", "collision", "locked", "limits"}
+_LEG_KEYS = {"left", "right", "mirror_flip", "speed_limit"}
+_SOLE_KEYS = {"left", "right", "rear", "front", "half_width"}
+_COLLISION_KEYS = {"left_knee", "right_knee", "left_ankle", "right_ankle"}
+
+
+def _check_keys(table, allowed, file, where):
+    for k in table:
+        if k not in allowed:
+            raise RobotError(f"{file}: unknown key '{where}{k}' (allowed: {sorted(allowed)})")
+
+
+def load_robot(name_or_path="biped12") -> Robot:
+    """Load a robot by name (a folder under assets/) or by the path of its robot.toml.
+
+    Raises:
+      RobotError: one clear message naming the file and the item that is wrong.
+    """
+    file = _resolve(name_or_path)
+    if not file.exists():
+        raise RobotError(f"{file}: robot spec not found (robot '{name_or_path}')")
+    try:
+        spec = tomllib.loads(file.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise RobotError(f"{file}: TOML syntax error: {e}") from None
+    _check_keys(spec, _SPEC_KEYS, file, "")
+    mjcf = file.parent / _get(spec, "mjcf", file, "", str)
+    if not mjcf.exists():
+        raise RobotError(f"{file}: key 'mjcf': file {mjcf} not found")
+    try:
+        model = mujoco.MjModel.from_xml_path(str(mjcf))
+    except ValueError as e:
+        raise RobotError(f"{mjcf}: MuJoCo could not load it: {e}") from None
+
+    free = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
+    if len(free) != 1 or free[0] != 0:
+        raise RobotError(f"{mjcf}: the first joint must be the (only) free joint of the pelvis")
+    root = int(model.jnt_bodyid[0])
+    if model.dof_armature[:6].any() or model.dof_damping[:6].any():
+        raise RobotError(f"{mjcf}: the free joint must have no armature or damping")
+
+    legs = _get(spec, "legs", file, "", dict)
+    _check_keys(legs, _LEG_KEYS, file, "legs.")
+    names = []
+    for side in SIDES:
+        leg = _get(legs, side, file, "legs.", list)
+        if len(leg) != 6:
+            raise RobotError(f"{file}: legs.{side} must name 6 joints hip to foot, got {len(leg)}")
+        names += [str(n) for n in leg]
+    jids = []
+    for n in names:
+        j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)
+        if j < 0:
+            raise RobotError(f"{file}: joint '{n}' (legs) is not in the MJCF {mjcf.name}")
+        if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
+            raise RobotError(f"{file}: leg joint '{n}' must be a hinge")
+        jids.append(j)
+    if len(set(jids)) != 12:
+        raise RobotError(f"{file}: legs name a joint twice")
+    flip = _get(legs, "mirror_flip", file, "legs.", list)
+    speed = _get(legs, "speed_limit", file, "legs.", list)
+    if len(flip) != 6 or len(speed) != 6:
+        raise RobotError(f"{file}: legs.mirror_flip and legs.speed_limit need 6 entries (one per leg position)")
+    if any(float(s) <= 0 for s in speed):
+        raise RobotError(f"{file}: legs.speed_limit must be positive")
+
+    jids = np.array(jids)
+    leg_qpos = model.jnt_qposadr[jids].astype(int)
+    leg_dofs = model.jnt_dofadr[jids].astype(int)
+    mirror_index = np.r_[np.arange(6, 12), np.arange(6)]
+    mirror_sign = np.tile(np.where(np.array(flip, dtype=bool), -1.0, 1.0), 2)
+
+    # Limits: the MJCF first, the spec may override.
+    angle = np.full((12, 2), [-np.inf, np.inf])
+    torque = np.full((12, 2), [-np.inf, np.inf])
+    for k, j in enumerate(jids):
+        if model.jnt_limited[j]:
+            angle[k] = model.jnt_range[j]
+        if model.jnt_actfrclimited[j]:
+            torque[k] = model.jnt_actfrcrange[j]
+        else:
+            for a in range(model.nu):
+                if model.actuator_trnid[a, 0] == j and model.actuator_forcelimited[a]:
+                    torque[k] = model.actuator_forcerange[a] * abs(model.actuator_gear[a, 0])
+    limits = spec.get("limits", {})
+    for key, table in limits.items():
+        if key not in ("torque", "range"):
+            raise RobotError(f"{file}: unknown key 'limits.{key}' (allowed: torque, range)")
+        for jn, lim in table.items():
+            if jn not in names:
+                raise RobotError(f"{file}: limits.{key}.{jn}: not a leg joint")
+            if len(lim) != 2 or lim[0] >= lim[1]:
+                raise RobotError(f"{file}: limits.{key}.{jn} must be [lo, hi] with lo < hi")
+            (torque if key == "torque" else angle)[names.index(jn)] = lim
+    for k, n in enumerate(names):
+        if not np.isfinite(torque[k]).all():
+            raise RobotError(f"{file}: joint '{n}' has no torque limit (MJCF actuatorfrcrange, "
+                             "an actuator forcerange or limits.torque)")
+        if not np.isfinite(angle[k]).all():
+            raise RobotError(f"{file}: joint '{n}' has no angle range (MJCF range or limits.range)")
+
+    sole_t = _get(spec, "sole", file, "", dict)
+    _check_keys(sole_t, _SOLE_KEYS, file, "sole.")
+    sole = {s: _point(model, _get(sole_t, s, file, "sole."), f"sole.{s}", file) for s in SIDES}
+    rect = tuple(float(_get(sole_t, k, file, "sole.", (int, float))) for k in ("rear", "front", "half_width"))
+    if min(rect) < 0 or rect[2] == 0 or rect[0] + rect[1] <= 0:
+        raise RobotError(f"{file}: sole.rear, sole.front, sole.half_width must describe a rectangle")
+    coll_t = _get(spec, "collision", file, "", dict)
+    _check_keys(coll_t, _COLLISION_KEYS, file, "collision.")
+    collision = {k: _point(model, _get(coll_t, k, file, "collision."), f"collision.{k}", file)
+                 for k in sorted(_COLLISION_KEYS)}
+
+    # Every other joint is locked at its nominal angle (spec value or the MJCF qpos0).
+    locked = spec.get("locked", {})
+    qpos0 = model.qpos0.copy()
+    for jn, val in locked.items():
+        j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, jn)
+        if j < 0:
+            raise RobotError(f"{file}: locked joint '{jn}' is not in the MJCF")
+        if j in jids:
+            raise RobotError(f"{file}: joint '{jn}' is a leg joint and cannot be locked")
+        adr = model.jnt_qposadr[j]
+        vals = np.atleast_1d(np.asarray(val, dtype=float))
+        qpos0[adr:adr + len(vals)] = vals
+
+    # Each leg must be one chain from the pelvis down to its sole.
+    for i, s in enumerate(SIDES):
+        chain = [int(model.jnt_bodyid[j]) for j in jids[6 * i:6 * i + 6]] + [sole[s].body]
+        for a, b in zip(chain, chain[1:]):
+            if a != b and a not in _ancestors(model, b):
+                raise RobotError(f"{file}: legs.{s} and sole.{s} must follow one chain hip to foot "
+                                 f"(body '{model.body(b).name}' is not below '{model.body(a).name}')")
+        if root not in _ancestors(model, chain[0]) and chain[0] != root:
+            raise RobotError(f"{file}: legs.{s} is not attached to the free-joint body")
+    from mujoco import mjx  # noqa: PLC0415  (imported lazily: it imports jax)
+
+    return Robot(
+        name=file.parent.name if file.name == "robot.toml" else file.stem,
+        spec_path=file, mjcf_path=mjcf, mj_model=model, mjx_model=mjx.put_model(model),
+        leg_joints=tuple(names), leg_qpos=leg_qpos, leg_dofs=leg_dofs,
+        mirror_index=mirror_index, mirror_sign=mirror_sign, angle_limit=angle,
+        speed_limit=np.tile(np.asarray(speed, dtype=float), 2), torque_limit=torque,
+        sole=sole, sole_rect=rect, collision=collision, locked_qpos=qpos0,
+        mass=float(model.body_subtreemass[root]), root_body=root,
+    )
+
+
+def _ancestors(model, body: int) -> set:
+    out = set()
+    while body > 0:
+        body = int(model.body_parentid[body])
+        out.add(body)
+    return out
