@@ -91,12 +91,10 @@ def cmd_sweep(args) -> int:
     except ConfigError as e:
         print(f"jaxwalk sweep: {e}", file=sys.stderr)
         return 2
-    for c in cases:
-        print(f"case {c.name}: stride {c.stride} m, width {c.width} m, step time {c.step_time} s, "
-              f"{c.n_ctrl} control points per joint, {c.n_starts} starts")
-    # The global search lands with issue 3; until then the sweep checks the robot's dynamics.
-    args.robot = cases[0].robot
-    return cmd_check(args)
+    setup_jax(x64=True)  # the solve runs in the case's dtype; the assessment is float64
+    from jaxwalk.search import run_sweep
+
+    return run_sweep(cases, Path(args.out), config_path=Path(args.config))
 
 
 def cmd_report(args) -> int:

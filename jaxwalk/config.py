@@ -109,8 +109,8 @@ class Solver:
             integrated (>= 200).
     """
 
-    max_outer: int = 30
-    max_inner: int = 100
+    max_outer: int = 60
+    max_inner: int = 20
     tol: float = 1e-3
     dtype: str = "float32"
     cost_samples: int = 401

@@ -1,0 +1,234 @@
+"""Initial guesses of the global search (section IV-C): random pelvis pose + inverse kinematics.
+
+`line`: the paper's first approach. Both soles on their footprints at t = 0 (eq. 6) by IK from a
+uniformly random pelvis pose; the end configuration is the mirror of the start (periodic gait);
+the interior control points lie on the straight line between them, at rest at both ends.
+
+`arc`: replaces the paper's RRT. The same random start, then IK along a lifted swing-foot arc
+(flat foot, clear of the virtual floor) while the pelvis moves from its start to its end pose;
+the spline is fitted to those configurations by linear least squares on the free parameters, so
+the guess already clears the floor and keeps the feet apart from the start.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxwalk import kinematics as kin
+from jaxwalk import spatial as sp
+from jaxwalk import spline
+from jaxwalk.problem import STANCE, SWING, Problem
+
+IK_ITERS = 40
+ARC_SAMPLES = 24
+
+
+def _rpy_matrix(rpy):
+    """Rotation (tuple form) of roll-pitch-yaw angles (..., 3): R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    r, p, y = rpy[..., 0], rpy[..., 1], rpy[..., 2]
+    rx = sp.axis_rotation((1, 0, 0), jnp.cos(r), jnp.sin(r))
+    ry = sp.axis_rotation((0, 1, 0), jnp.cos(p), jnp.sin(p))
+    rz = sp.axis_rotation((0, 0, 1), jnp.cos(y), jnp.sin(y))
+    return sp.matmul(rz, sp.matmul(ry, rx))
+
+
+def _rot_error(rot, target):
+    """Small-angle rotation vector of target^T rot (zero when equal)."""
+    e = sp.matmul(sp.transpose(target), rot)
+    return (0.5 * (e[2][1] - e[1][2]), 0.5 * (e[0][2] - e[2][0]), 0.5 * (e[1][0] - e[0][1]))
+
+
+def _pose_residual(problem: Problem, q, pelvis_pos, pelvis_rot, swing_pos):
+    """12 residuals: pelvis pose (3 + 3) and flat swing sole at swing_pos (3 + 3)."""
+    robot = problem.robot
+    z = [jnp.zeros_like(q[..., 0])] * 12
+    bodies, _ = kin.walk_tree(robot, STANCE, kin.unstack(q), z, z)
+    pel = bodies[robot.root_body]
+    sole = robot.sole[SWING]
+    foot = bodies[sole.body]
+    pos = kin.point_state(foot, sole.offset)[0]
+    rot = sp.matmul(foot.rot, sp.mconst(sole.rot))
+    res = (sp.vsub(pel.pos, pelvis_pos) + _rot_error(pel.rot, pelvis_rot)
+           + sp.vsub(pos, swing_pos) + _rot_error(rot, sp.IDENTITY))
+    return jnp.stack([jnp.broadcast_to(r, q.shape[:-1]) for r in res], -1)
+
+
+def solve_ik(problem: Problem, q0, pelvis_pos, pelvis_rot, swing_pos, iters=IK_ITERS):
+    """Damped Gauss-Newton IK for one configuration (vmap it); angles kept inside the limits.
+
+    Returns: (q (12,), residual norm ()).
+    """
+    lo, hi = (jnp.asarray(a, q0.dtype) for a in problem.angle_limit.T)
+
+    def res(q):
+        return _pose_residual(problem, q, pelvis_pos, pelvis_rot, swing_pos)
+
+    def step(q, _):
+        r = res(q)
+        j = jax.jacfwd(res)(q)
+        dq = jnp.linalg.solve(j.T @ j + 1e-6 * jnp.eye(12, dtype=q.dtype), j.T @ r)
+        q = q - jnp.clip(dq, -0.3, 0.3)
+        return jnp.clip(q, lo, hi), None
+
+    q, _ = jax.lax.scan(step, q0, None, length=iters)
+    return q, jnp.linalg.norm(res(q))
+
+
+def random_pelvis(problem: Problem, key, n):
+    """n random pelvis poses at t = 0 in a box between the feet: position (n, 3), rpy (n, 3)."""
+    c = problem.case
+    reach = leg_reach(problem.robot)
+    hip_y = _hip_half_width(problem.robot)
+    # height: both soles within 87..98% of the leg's reach from their hips
+    horiz = np.hypot(c.stride / 2, max(c.width / 2 - hip_y, 0.0))
+    z_top = np.sqrt(max(reach**2 - horiz**2, 0.0)) - _hip_height(problem.robot)
+    lo = np.array([-0.75 * c.stride, -c.width / 2 - 0.02, z_top - 0.12, -0.08, -0.08, -0.08])
+    hi = np.array([-0.25 * c.stride, -c.width / 2 + 0.02, z_top - 0.02, 0.08, 0.08, 0.08])
+    u = jax.random.uniform(key, (n, 6))
+    box = jnp.asarray(lo)[None] + u * jnp.asarray(hi - lo)[None]
+    return box[:, :3], box[:, 3:]
+
+
+def _leg_geometry(robot):
+    """Hip centre (pelvis frame) of the right leg and its reach to the sole point at q = 0."""
+    import mujoco
+
+    m = robot.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = robot.locked_qpos
+    d.qpos[robot.leg_qpos] = 0.0
+    d.qpos[:3], d.qpos[3:7] = 0.0, [1, 0, 0, 0]
+    mujoco.mj_kinematics(m, d)
+    j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, robot.leg_joints[6])
+    hip = d.xanchor[j].copy()
+    pt = robot.sole["right"]
+    sole = d.xpos[pt.body] + d.xmat[pt.body].reshape(3, 3) @ pt.offset
+    return hip, float(np.linalg.norm(sole - hip))
+
+
+def leg_reach(robot) -> float:
+    """Distance from a hip centre to its sole point with the leg straight (q = 0), m."""
+    return _leg_geometry(robot)[1]
+
+
+def _hip_half_width(robot) -> float:
+    return abs(float(_leg_geometry(robot)[0][1]))
+
+
+def _hip_height(robot) -> float:
+    return float(_leg_geometry(robot)[0][2])
+
+
+def _initial_q(problem: Problem, dtype):
+    """A bent-knee seed for the IK: knees and pitch joints bent, others at mid-range."""
+    lo, hi = problem.angle_limit.T
+    q = np.clip(np.zeros(12), lo + 1e-3, hi - 1e-3)
+    for k, n in enumerate(problem.robot.leg_joints):
+        if "knee" in n:
+            q[k] = np.clip(0.6, lo[k], hi[k])
+    return jnp.asarray(q, dtype)
+
+
+def start_configurations(problem: Problem, key, n, dtype=jnp.float32):
+    """n start configurations with both soles on their footprints (eq. 6).
+
+    3n random pelvis poses are tried; the first n whose IK converged inside the joint limits are
+    kept (if fewer converged, the converged ones are repeated in order).
+
+    Returns: q0 (n, 12), pelvis position (n, 3), pelvis rpy (n, 3), n_ik_ok ().
+    """
+    pos, rpy = random_pelvis(problem, key, 3 * n)
+    pos, rpy = pos.astype(dtype), rpy.astype(dtype)
+    seed = _initial_q(problem, dtype)
+    swing = jnp.asarray(problem.start, dtype)
+
+    def one(p, a):
+        return solve_ik(problem, seed, tuple(p), _rpy_matrix(a), tuple(swing))
+
+    q, err = jax.vmap(one)(pos, rpy)
+    ok = err < 1e-4
+    order = jnp.argsort(~ok, stable=True)  # converged first, in sampling order
+    n_ok = jnp.sum(ok)
+    pick = order[jnp.arange(n) % jnp.maximum(n_ok, 1)]
+    return q[pick], pos[pick], rpy[pick], n_ok
+
+
+def line_guess(problem: Problem, q0):
+    """Full control points (S, 12, Np): rest at q0, straight line to mirror(q0), rest there."""
+    qf = q0[..., problem.robot.mirror_index] * jnp.asarray(problem.robot.mirror_sign, q0.dtype)[None]
+    n = problem.n_ctrl
+    s = np.clip((np.arange(n) - 2) / (n - 5), 0.0, 1.0)  # 0 for B_0..B_2, 1 for the last three
+    s = jnp.asarray(s, q0.dtype)
+    return q0[..., :, None] * (1 - s)[None, None] + qf[..., :, None] * s[None, None]
+
+
+def _fit_matrix(problem: Problem, t) -> np.ndarray:
+    """Least-squares map from sampled joint angles (K * 12,) to the free parameters."""
+    b = spline.basis(problem.n_ctrl, t, problem.case.step_time)[0]  # (Np, K)
+    n_free = problem.n_free
+    cols = []
+    for i in range(n_free):
+        x = np.zeros(n_free)
+        x[i] = 1.0
+        free = x.reshape(12, -1)
+        rob = problem.robot
+        ctrl = np.concatenate([free[rob.mirror_index, -3:] * rob.mirror_sign[:, None], free], 1)
+        cols.append((ctrl @ b).T.ravel())  # (K * 12,)
+    a = np.stack(cols, 1)
+    return np.linalg.pinv(a)
+
+
+def arc_guess(problem: Problem, q0, pelvis_pos, pelvis_rpy, height=None):
+    """Full control points (S, 12, Np) from IK along a lifted swing-foot arc."""
+    c = problem.case
+    robot = problem.robot
+    dtype = q0.dtype
+    h = height if height is not None else c.constraints.floor_clearance + 0.04
+    t = np.linspace(0.0, c.step_time, ARC_SAMPLES)
+    s = t / c.step_time
+    blend = 3 * s**2 - 2 * s**3
+    swing = np.stack([-c.stride + 2 * c.stride * blend, np.full_like(s, -c.width),
+                      h * np.sin(np.pi * s) ** 2 * (s > 0) * (s < 1)], -1)
+    qf = q0[:, robot.mirror_index] * jnp.asarray(robot.mirror_sign, dtype)[None]
+    z = jnp.zeros_like(qf)
+    end = kin.walk_tree(robot, STANCE, kin.unstack(qf), kin.unstack(z), kin.unstack(z))[0][robot.root_body]
+    end_pos = sp.stack(end.pos)
+    end_rpy = _rpy_of(end.rot)
+    blend_j = jnp.asarray(blend, dtype)[:, None, None]
+    pel_pos = pelvis_pos[None] * (1 - blend_j) + end_pos[None] * blend_j  # (K, S, 3)
+    pel_rpy = pelvis_rpy[None] * (1 - blend_j) + end_rpy[None] * blend_j
+
+    def one(qprev, inputs):
+        p, a, sw = inputs
+        q, _ = solve_ik(problem, qprev, tuple(p), _rpy_matrix(a), tuple(sw), iters=12)
+        return q, q
+
+    def per_start(q0_s, pos_s, rpy_s):
+        _, qs = jax.lax.scan(one, q0_s, (pos_s, rpy_s, jnp.asarray(swing, dtype)))
+        return qs  # (K, 12)
+
+    qs = jax.vmap(per_start, in_axes=(0, 1, 1))(q0, pel_pos, pel_rpy)  # (S, K, 12)
+    qs = qs.at[:, 0].set(q0).at[:, -1].set(qf)
+    fit = jnp.asarray(_fit_matrix(problem, t), dtype)
+    x = qs.reshape(qs.shape[0], -1) @ fit.T
+    return problem.ctrl(x)
+
+
+def _rpy_of(rot):
+    """Roll-pitch-yaw (..., 3) of a rotation in tuple form (inverse of _rpy_matrix)."""
+    pitch = jnp.arcsin(jnp.clip(-rot[2][0], -1.0, 1.0))
+    roll = jnp.arctan2(rot[2][1], rot[2][2])
+    yaw = jnp.arctan2(rot[1][0], rot[0][0])
+    return jnp.stack([roll, pitch, yaw], -1)
+
+
+def initial_guesses(problem: Problem, key, n, strategy: str, dtype=jnp.float32):
+    """(n, 12, Np) initial control points for `strategy` ("line" or "arc") and the IK count."""
+    q0, pos, rpy, n_ok = start_configurations(problem, key, n, dtype)
+    if strategy == "line":
+        return line_guess(problem, q0), n_ok
+    if strategy == "arc":
+        return arc_guess(problem, q0, pos, rpy), n_ok
+    raise ValueError(f"unknown init strategy {strategy!r} (line, arc)")

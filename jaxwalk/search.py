@@ -1,0 +1,291 @@
+"""The global search (section IV-C) and the sweep command: many starts, one jitted vmapped solve.
+
+run_sweep -> run_case -> global_search (jit: guesses -> vmap(al_minimize)) -> assess (float64:
+exact cost, violations in own units, convergence) -> files of results.md, written atomically
+with run.json last, so a case with run.json is complete and a rerun skips it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import sys
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from jaxwalk import guess, io
+from jaxwalk import problem as P
+from jaxwalk import solver as S
+from jaxwalk.config import CaseConfig, ConfigError, check_against_robot
+from jaxwalk.robot import load_robot
+from jaxwalk.verify import verify_best
+
+STAT_TOL = 1e-2  # scaled KKT stationarity, see kkt_stationarity
+
+
+def settings_of(case: CaseConfig) -> S.ALSettings:
+    # A moderate penalty with many multiplier updates: measured on 8 starts of the paper's case
+    # (float32), penalty 10 -> 300 (x1.5) with 60 x 20 iterations made every start feasible to
+    # 1e-3, while 100 -> 1e5 (x2) with 20 x 50 left violations up to 7e-3 (ill-conditioned inner
+    # problems). The solver's own unscaled test is not used (see kkt_stationarity).
+    return S.ALSettings(max_outer=case.solver.max_outer, max_inner=case.solver.max_inner,
+                        feas_tol=P.FEAS_TOL, stat_tol=STAT_TOL, penalty_init=10.0,
+                        penalty_growth=1.5, penalty_max=300.0)
+
+
+def prepare(case: CaseConfig, path=None) -> P.Problem:
+    """Load the robot, reject what it cannot walk (naming the key), build the problem."""
+    robot = load_robot(case.robot)
+    knee = [robot.angle_limit[k] for k, n in enumerate(robot.leg_joints) if "knee" in n]
+    check_against_robot(case, leg_reach=guess.leg_reach(robot),
+                        hip_half_width=guess._hip_half_width(robot),
+                        sole_half_width=robot.sole_rect[2],
+                        knee_limits=tuple(knee[0]) if knee else (-np.inf, np.inf), path=path)
+    return P.make_problem(robot, case)
+
+
+@functools.partial(jax.jit, static_argnames=("problem", "n", "strategy", "dtype"))
+def initial_guesses(problem, key, n, strategy, dtype):
+    return guess.initial_guesses(problem, key, n, strategy, jnp.dtype(dtype))
+
+
+@functools.partial(jax.jit, static_argnames=("problem", "settings"))
+def solve_all(problem, x0, settings):
+    """All starts at once: the one vmap of the search."""
+    fun = P.nlp(problem)
+    return jax.vmap(lambda x: S.al_minimize(fun, x, settings))(x0)
+
+
+@functools.partial(jax.jit, static_argnames=("problem",))
+def assess(problem, ctrl):
+    """Exact cost (dense grid) and per-group violations (via points and dense grid), float64."""
+    return (P.exact_cost(problem, ctrl), P.violations(problem, ctrl),
+            P.violations(problem, ctrl, problem.dense_basis))
+
+
+@functools.partial(jax.jit, static_argnames=("problem",))
+def kkt_stationarity(problem, x, lam_eq, lam_in):
+    """Scaled stationarity of the Lagrangian at the final iterates, float64 (one start; vmap it).
+
+    ||grad f + J_eq^T lam_eq + J_in^T lam_in||_inf divided by the largest of 1, ||grad f||_inf,
+    ||J_eq^T lam_eq||_inf and ||J_in^T lam_in||_inf: the relative size of what is left of the
+    balance of forces at a KKT point. Unscaled (as the solver's own test, divided by max(1, |f|))
+    it cannot pass here: the floor and swing-pose constraints are nearly dependent just after
+    lift-off and before touch-down, so their multipliers grow to ~1e4 and cancel each other;
+    IPOPT scales its dual-infeasibility test by the multipliers' size for the same reason.
+    """
+    fun = P.nlp(problem)
+
+    def parts(x):
+        f, ceq, cin = fun(x)
+        return f, jnp.dot(lam_eq, ceq), jnp.dot(lam_in, cin)
+
+    gf, ge, gi = (jax.grad(lambda x, k=k: parts(x)[k])(x) for k in range(3))
+    scale = jnp.maximum(1.0, jnp.maximum(jnp.max(jnp.abs(gf)),
+                                         jnp.maximum(jnp.max(jnp.abs(ge)), jnp.max(jnp.abs(gi)))))
+    return jnp.max(jnp.abs(gf + ge + gi)) / scale
+
+
+class SearchResult(NamedTuple):
+    ctrl: np.ndarray  # (S, 12, Np)
+    init_ctrl: np.ndarray
+    cost: np.ndarray  # (S,) exact J, NaN where failed
+    violation: dict  # group -> (S,) own unit, at the via points
+    dense_violation: dict  # group -> (S,) between the via points too
+    max_violation: np.ndarray  # (S,)
+    converged: np.ndarray  # (S,) bool
+    failed: np.ndarray
+    stationarity: np.ndarray  # (S,) scaled KKT stationarity (kkt_stationarity)
+    solver: S.ALResult
+    n_ik_ok: int
+    compile_s: float
+    solve_s: float
+
+
+def global_search(problem: P.Problem, *, n_starts: int, seed: int, strategy: str,
+                  dtype: str = "float32", settings: S.ALSettings | None = None,
+                  log=print) -> SearchResult:
+    """Random starts -> guesses -> one vmapped augmented-Lagrangian solve -> float64 assessment."""
+    settings = settings or settings_of(problem.case)
+    key = jax.random.PRNGKey(seed)
+    t0 = time.perf_counter()
+    init_ctrl, n_ok = initial_guesses(problem, key, n_starts, strategy, dtype)
+    x0 = problem.x_of(init_ctrl)
+    log(f"  {strategy} guesses: {n_starts} starts ({int(n_ok)} of {3 * n_starts} random pelvis "
+        f"poses solved the IK), {time.perf_counter() - t0:.1f} s")
+    t1 = time.perf_counter()
+    compiled = solve_all.lower(problem, x0, settings).compile()
+    compile_s = time.perf_counter() - t1
+    log(f"  compiled the batched solve in {compile_s:.1f} s; solving...")
+    t2 = time.perf_counter()
+    res = jax.block_until_ready(compiled(x0))
+    solve_s = time.perf_counter() - t2
+    ctrl = problem.ctrl(res.x.astype(jnp.float64))
+    cost, viol, dense = assess(problem, ctrl)
+    viol = {k: np.asarray(v) for k, v in viol.items()}
+    dense = {k: np.asarray(v) for k, v in dense.items()}
+    max_v = np.max(np.stack(list(viol.values())), 0)
+    x64 = res.x.astype(jnp.float64)
+    stat = np.asarray(jax.vmap(lambda *a: kkt_stationarity(problem, *a))(
+        x64, res.lam_eq.astype(jnp.float64), res.lam_in.astype(jnp.float64)))
+    failed = np.asarray(res.failed) | ~np.isfinite(np.asarray(cost))
+    # Converged: every group holds to `tol` in its own unit at the via points, the scaled KKT
+    # stationarity passes, and the start did not fail.
+    converged = ~failed & (max_v <= problem.case.solver.tol) & (stat <= STAT_TOL)
+    cost = np.where(failed, np.nan, np.asarray(cost))
+    return SearchResult(np.asarray(ctrl), np.asarray(init_ctrl, np.float64), cost, viol, dense,
+                        max_v, converged, failed, stat, res, int(n_ok), compile_s, solve_s)
+
+
+def best_trajectory(problem: P.Problem, ctrl) -> dict:
+    """best.npz arrays for one control-point set (12, Np), on the dense grid."""
+    from jaxwalk.dynamics import stance_dynamics
+    from jaxwalk.spline import evaluate
+
+    ctrl = jnp.asarray(ctrl, jnp.float64)
+    q, qd, qdd = evaluate(ctrl, problem.dense_basis)
+    out = stance_dynamics(problem.robot, q, qd, qdd, P.STANCE)
+    ev = P.evaluate(problem, ctrl, problem.dense_basis)
+    corners = np.stack([np.stack([np.asarray(c) for c in p], -1) for p in ev.corners], 1)
+    c = problem.case
+    fx = np.linspace(-c.stride - 0.2, c.stride + 0.2, 801)
+    fz = np.asarray(P.virtual_floor(problem, jnp.asarray(fx), jnp.full_like(jnp.asarray(fx), -c.width)))
+    return {
+        "t": problem.dense_t, "qpos": out.qpos, "qvel": out.qvel, "qacc": out.qacc, "tau": out.tau,
+        "wrench": out.wrench, "zmp": out.zmp, "com": out.com, "cost": P.energy(ev, problem.dense_t),
+        "swing_sole": np.stack([np.asarray(x) for x in ev.swing_pos], -1), "swing_corners": corners,
+        "floor_x": fx, "floor_z": fz, "leg_dofs": problem.robot.leg_dofs, "ctrl": ctrl,
+    }
+
+
+def _versions() -> dict:
+    from importlib.metadata import version
+
+    return {"jaxwalk": version("jaxwalk"), "jax": jax.__version__, "mujoco": mujoco.__version__}
+
+
+def run_case(case: CaseConfig, out: Path, *, config_path=None, log=print) -> dict:
+    """One case: search, assess, re-check with MuJoCo C, write the case folder."""
+    t_start = time.perf_counter()
+    problem = prepare(case, config_path)
+    robot = problem.robot
+    log(f"case {case.name}: {robot.name} ({robot.mass:.1f} kg), stride {case.stride} m, width "
+        f"{case.width} m, step {case.step_time} s, Np {case.n_ctrl}, {case.n_via} via points, "
+        f"{case.n_starts} starts, init {case.init}, {case.solver.dtype}")
+    r = global_search(problem, n_starts=case.n_starts, seed=case.seed, strategy=case.init,
+                      dtype=case.solver.dtype, log=log)
+    n_conv = int(r.converged.sum())
+    best = int(np.nanargmin(np.where(r.converged, r.cost, np.nan))) if n_conv else -1
+    log(f"  solved in {r.solve_s:.1f} s: {n_conv}/{case.n_starts} converged, "
+        f"{int(r.failed.sum())} failed" + (f", best {r.cost[best]:.2f} J" if n_conv else ""))
+    folder = out / case.name
+    folder.mkdir(parents=True, exist_ok=True)
+    # The best start, or if none converged the least infeasible one (marked as not converged).
+    pick = best if n_conv else int(np.nanargmin(np.where(r.failed, np.nan, r.max_violation)))
+    traj = best_trajectory(problem, r.ctrl[pick])
+    check = verify_best(robot, traj)
+    log(f"  MuJoCo C re-check of the {'best' if n_conv else 'least infeasible'} start: "
+        f"rule {check['consistency_rule_max_rel']:.1e}, cost {check['cost_from_mj_inverse']:.3f} J "
+        f"vs {float(traj['cost']):.3f} J")
+    rest = {k: v for k, v in check.items() if not k.endswith("_c")}
+    io.write_npz(folder / "solutions.npz", ctrl=r.ctrl, cost=r.cost, max_violation=r.max_violation,
+                 converged=r.converged, iterations=np.asarray(r.solver.n_inner),
+                 init_ctrl=r.init_ctrl, init=np.array([case.init] * case.n_starts),
+                 failed=r.failed, fun_evals=np.asarray(r.solver.n_fun_evals),
+                 outer=np.asarray(r.solver.n_outer), stationarity=r.stationarity,
+                 solver_stationarity=np.asarray(r.solver.stationarity),
+                 **{f"violation_{k}": v for k, v in r.violation.items()})
+    io.write_npz(folder / "best.npz", **traj)
+    margins = {g: {"max_violation": float(r.violation[g][pick]), "unit": P.GROUPS[g][1],
+                   "between_via_points": float(r.dense_violation[g][pick]),
+                   "min_margin": float(np.asarray(P.margins(problem, jnp.asarray(r.ctrl[pick]))[g]))}
+               for g in P.GROUPS}
+    conv = r.converged
+    cost_c = r.cost[conv]
+    summary = {
+        "n_converged": n_conv, "best_cost": float(r.cost[best]) if n_conv else None,
+        "best_index": best, "cost_of_transport": (float(r.cost[best]) / (robot.mass * 9.81 * case.stride)
+                                                  if n_conv else None),
+        "versions": _versions(),
+        "convergence": {case.init: {"n_starts": case.n_starts, "n_converged": n_conv,
+                                    "rate": n_conv / case.n_starts,
+                                    "best_cost": float(r.cost[best]) if n_conv else None}},
+        "converged_cost": ({"min": float(cost_c.min()), "median": float(np.median(cost_c)),
+                            "max": float(cost_c.max())} if n_conv else None),
+        "n_failed": int(r.failed.sum()), "ik_solved": r.n_ik_ok, "constraint_margins": margins,
+        "trajectory_index": pick, "verification": rest,
+    }
+    wall = time.perf_counter() - t_start
+    run = {
+        "config": case.to_dict(),
+        "robot": {"mjcf": _rel(robot.mjcf_path), "stance_site": robot.sole["left"].name,
+                  "swing_site": robot.sole["right"].name, "leg_joints": list(robot.leg_joints),
+                  "mass": robot.mass, "speed_limit": robot.speed_limit.tolist(),
+                  "torque_limit": robot.torque_limit.tolist(), "angle_limit": robot.angle_limit.tolist(),
+                  "sole": dict(zip(("rear", "front", "half_width"), robot.sole_rect))},
+        "timing": {"wall_s": wall, "compile_s": r.compile_s, "solve_s": r.solve_s,
+                   "iterations": {"outer": int(np.asarray(r.solver.n_outer).sum()),
+                                  "inner": int(np.asarray(r.solver.n_inner).sum()),
+                                  "fun_evals_max": int(np.asarray(r.solver.n_fun_evals).max())},
+                   "per_start_s": wall / case.n_starts,
+                   "per_converged_s": wall / n_conv if n_conv else None,
+                   "device": str(jax.devices()[0]), "dtype": case.solver.dtype},
+        "summary": summary,
+    }
+    io.write_json(folder / "run.json", run)  # last: marks the case complete
+    from jaxwalk.report import report_case
+
+    report_case(folder)
+    log(f"  wrote {folder} in {wall:.1f} s")
+    return run
+
+
+def _rel(p: Path) -> str:
+    try:
+        return str(Path(p).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(p)
+
+
+def run_sweep(cases, out: Path, *, config_path=None) -> int:
+    """Every case not yet complete; Ctrl-C leaves every finished case intact."""
+    out.mkdir(parents=True, exist_ok=True)
+    for case in cases:
+        if io.case_complete(out / case.name):
+            print(f"case {case.name}: complete in {out / case.name}, skipped")
+            continue
+        try:
+            run_case(case, out, config_path=config_path)
+        except ConfigError as e:
+            print(f"jaxwalk sweep: {e}", file=sys.stderr)
+            return 2
+    return 0
+
+
+def bench_search(config="sweeps/paper.toml", starts=None, out="results/bench/search.json") -> dict:
+    from jaxwalk.config import load_sweep
+
+    case = load_sweep(config, starts=starts)[0]
+    case = dataclasses.replace(case, name="bench")
+    problem = prepare(case, config)
+    t = time.perf_counter()
+    r = global_search(problem, n_starts=case.n_starts, seed=case.seed, strategy=case.init,
+                      dtype=case.solver.dtype)
+    wall = time.perf_counter() - t
+    n = int(r.converged.sum())
+    res = {"config": case.to_dict(), "n_starts": case.n_starts, "n_converged": n,
+           "wall_s": wall, "compile_s": r.compile_s, "solve_s": r.solve_s,
+           "per_start_s": wall / case.n_starts, "per_converged_s": wall / n if n else None,
+           "fun_evals_max": int(np.asarray(r.solver.n_fun_evals).max()),
+           "device": str(jax.devices()[0]), "cores": len(__import__("os").sched_getaffinity(0)),
+           "paper_s_per_start": 1800.0}
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    io.write_json(out, res)
+    print(res)
+    return res
