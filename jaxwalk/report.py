@@ -536,17 +536,37 @@ def summary_markdown(run: Mapping[str, Any], solutions: Mapping[str, np.ndarray]
             "",
         ]
         lines += _table(
-            ("group", "max violation", "min margin", "unit"),
+            ("group", "max violation", "min margin", "between via points", "unit"),
             [
                 (
                     g,
                     _fmt(m.get("max_violation"), "{:.3g}"),
                     _fmt(m.get("min_margin"), "{:.3g}"),
+                    _fmt(m.get("between_via_points"), "{:.3g}") or "-",
                     m.get("unit", ""),
                 )
                 for g, m in margins.items()
             ],
-            "lrrl",
+            "lrrrl",
+        )
+        lines += ["'between via points': the largest violation on the dense grid of the exact cost "
+                  "(the constraints are enforced at the via points only, eq. 16).", ""]
+
+    check = _get(summary, "verification")
+    if check:
+        lines += ["## Re-check with MuJoCo C (mj_inverse, mj_jac) from best.npz alone", ""]
+        lines += _table(
+            ("check", "value"),
+            [
+                ("samples", check.get("samples")),
+                ("qfrc_inverse = [0; tau] + J^T W, max relative error",
+                 _fmt(check.get("consistency_rule_max_rel"), "{:.1e}")),
+                ("stance site offset from the origin", _fmt(check.get("stance_site_max_offset_m"), "{:.1e} m")),
+                ("stance site velocity", _fmt(check.get("stance_site_max_velocity"), "{:.1e}")),
+                ("cost from mj_inverse torques", _fmt(check.get("cost_from_mj_inverse"), "{:.4f} J")),
+                ("cost saved", _fmt(check.get("cost_saved"), "{:.4f} J")),
+                ("relative difference", _fmt(check.get("cost_rel_diff"), "{:.1e}")),
+            ],
         )
 
     iterations = _get(timing, "iterations", {})
@@ -554,6 +574,8 @@ def summary_markdown(run: Mapping[str, Any], solutions: Mapping[str, np.ndarray]
         ("wall", _fmt(_get(timing, "wall_s"), "{:.1f} s")),
         ("compile", _fmt(_get(timing, "compile_s"), "{:.1f} s")),
         ("solve", _fmt(_get(timing, "solve_s"), "{:.1f} s")),
+        ("per start", _fmt(_get(timing, "per_start_s"), "{:.2f} s (the paper: ~1800 s)")),
+        ("per converged start", _fmt(_get(timing, "per_converged_s"), "{:.2f} s")),
         ("outer iterations", _get(iterations, "outer")),
         ("inner iterations", _get(iterations, "inner")),
         ("device", _get(timing, "device")),
@@ -660,4 +682,26 @@ def report_dir(out_dir: str | os.PathLike[str]) -> list[Path]:
         cases = sorted(p for p in out_dir.iterdir() if (p / "run.json").is_file())
     if not cases:
         raise FileNotFoundError(f"{out_dir}: no case folders (no */run.json)")
-    return [path for case_dir in cases for path in report_case(case_dir)]
+    written = [path for case_dir in cases for path in report_case(case_dir)]
+    if len(cases) > 1 or cases[0] != out_dir:
+        written.append(io.write_text(out_dir / "summary.md", sweep_markdown(cases)))
+    return written
+
+
+def sweep_markdown(cases: Sequence[Path]) -> str:
+    """One table over the cases of a sweep folder (e.g. the same gait with each init strategy)."""
+    rows = []
+    for case_dir in cases:
+        run = io.read_json(case_dir / "run.json")
+        c, sm, tm = run.get("config", {}), run.get("summary", {}), run.get("timing", {})
+        n = c.get("n_starts")
+        rows.append([f"[{case_dir.name}]({case_dir.name}/summary.md)", c.get("init"),
+                     _fmt(c.get("stride"), "{:.3f}"), _fmt(c.get("step_time"), "{:.2f}"),
+                     c.get("n_ctrl"), n, sm.get("n_converged"), _rate(sm.get("n_converged"), n),
+                     _fmt(sm.get("best_cost"), "{:.2f}") or "-",
+                     _fmt(sm.get("cost_of_transport"), "{:.3f}") or "-",
+                     _fmt(tm.get("wall_s"), "{:.0f}")])
+    header = ["case", "init", "stride (m)", "step (s)", "Np", "starts", "converged", "rate",
+              "best (J/step)", "CoT", "wall (s)"]
+    lines = ["# Sweep summary", ""] + _table(header, rows, "llrrrrrrrrr") + [""]
+    return "\n".join(lines)

@@ -6,7 +6,9 @@ is described in assets/README.md and ../shared/spec/robot.md.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 import tomllib
 from pathlib import Path
 
@@ -280,7 +282,8 @@ def load_robot(name_or_path="biped12") -> Robot:
                                  f"(body '{model.body(b).name}' is not below '{model.body(a).name}')")
         if root not in _ancestors(model, chain[0]) and chain[0] != root:
             raise RobotError(f"{file}: legs.{s} is not attached to the free-joint body")
-    from mujoco import mjx  # noqa: PLC0415  (imported lazily: it imports jax)
+    with contextlib.redirect_stdout(io.StringIO()):  # MJX prints that its optional Warp
+        from mujoco import mjx  # backend is missing; imported here, lazily: it imports jax
 
     return Robot(
         name=file.parent.name if file.name == "robot.toml" else file.stem,

@@ -57,9 +57,56 @@ def initial_guesses(problem, key, n, strategy, dtype):
 
 @functools.partial(jax.jit, static_argnames=("problem", "settings"))
 def solve_all(problem, x0, settings):
-    """All starts at once: the one vmap of the search."""
+    """All starts at once in one call: the one vmap of the search."""
     fun = P.nlp(problem)
     return jax.vmap(lambda x: S.al_minimize(fun, x, settings))(x0)
+
+
+@functools.partial(jax.jit, static_argnames=("problem", "settings"))
+def start_all(problem, x0, settings):
+    fun = P.nlp(problem)
+    return jax.vmap(lambda x: S.al_init(fun, x, settings))(x0)
+
+
+@functools.partial(jax.jit, static_argnames=("problem", "settings"))
+def resume_all(problem, state, until, settings):
+    """The same batched solve as solve_all, run until every start has used `until` evaluations."""
+    fun = P.nlp(problem)
+    return jax.vmap(lambda st: S.al_resume(fun, st, until, settings))(state)
+
+
+@functools.partial(jax.jit, static_argnames=("problem",))
+def exact_costs(problem, x):
+    return P.exact_cost(problem, problem.ctrl(x.astype(jnp.float64)))
+
+
+CHUNK_EVALS = 40  # evaluations per start between progress reports
+
+
+class Progress:
+    """One status line: outer iterations, finished and feasible starts, best exact cost so far."""
+
+    def __init__(self, n: int, max_outer: int, stream=None):
+        self.n, self.max_outer = n, max_outer
+        self.stream = stream or sys.stdout
+        self.tty = self.stream.isatty()
+        self.t0 = time.perf_counter()
+
+    def update(self, outer, evals, done, feasible, best, final=False):
+        frac = float(np.mean(np.minimum(outer / self.max_outer, 1.0)))
+        frac = 1.0 if final else max(frac, float(np.mean(done)))
+        bar = "#" * int(24 * frac) + "." * (24 - int(24 * frac))
+        best_s = f"{best:.2f} J" if np.isfinite(best) else "-"
+        line = (f"  [{bar}] outer {int(np.median(outer))}/{self.max_outer} (max {int(outer.max())})"
+                f"  evals {int(evals.max())}  done {int(done.sum())}/{self.n}"
+                f"  feasible {int(feasible.sum())}  best feasible {best_s}"
+                f"  {time.perf_counter() - self.t0:.0f} s")
+        if self.tty:
+            self.stream.write("\r" + line + ("\n" if final else ""))
+        elif final or time.perf_counter() - getattr(self, "last", 0.0) > 30:
+            self.stream.write(line + "\n")  # a log file gets a line every 30 s
+            self.last = time.perf_counter()
+        self.stream.flush()
 
 
 @functools.partial(jax.jit, static_argnames=("problem",))
@@ -110,7 +157,7 @@ class SearchResult(NamedTuple):
 
 def global_search(problem: P.Problem, *, n_starts: int, seed: int, strategy: str,
                   dtype: str = "float32", settings: S.ALSettings | None = None,
-                  log=print) -> SearchResult:
+                  log=print, progress: bool = True) -> SearchResult:
     """Random starts -> guesses -> one vmapped augmented-Lagrangian solve -> float64 assessment."""
     settings = settings or settings_of(problem.case)
     key = jax.random.PRNGKey(seed)
@@ -120,11 +167,28 @@ def global_search(problem: P.Problem, *, n_starts: int, seed: int, strategy: str
     log(f"  {strategy} guesses: {n_starts} starts ({int(n_ok)} of {3 * n_starts} random pelvis "
         f"poses solved the IK), {time.perf_counter() - t0:.1f} s")
     t1 = time.perf_counter()
-    compiled = solve_all.lower(problem, x0, settings).compile()
+    state = start_all(problem, x0, settings)
+    until = jnp.asarray(0, jnp.int32)
+    compiled = resume_all.lower(problem, state, until, settings).compile()
     compile_s = time.perf_counter() - t1
     log(f"  compiled the batched solve in {compile_s:.1f} s; solving...")
     t2 = time.perf_counter()
-    res = jax.block_until_ready(compiled(x0))
+    bar = Progress(n_starts, settings.max_outer) if progress else None
+    chunk = 0
+    while True:
+        chunk += CHUNK_EVALS
+        state = jax.block_until_ready(compiled(state, jnp.asarray(chunk, jnp.int32)))
+        done = np.asarray(state.done)
+        if bar is not None:
+            feasible = ~np.asarray(state.failed) & (np.asarray(state.viol) <= settings.feas_tol)
+            best = np.inf
+            if feasible.any():
+                best = float(np.min(np.asarray(exact_costs(problem, state.x))[feasible]))
+            bar.update(np.asarray(state.n_outer), np.asarray(state.n_evals), done, feasible, best,
+                       final=bool(done.all()))
+        if done.all():
+            break
+    res = S.al_result(state)
     solve_s = time.perf_counter() - t2
     ctrl = problem.ctrl(res.x.astype(jnp.float64))
     cost, viol, dense = assess(problem, ctrl)
@@ -170,7 +234,8 @@ def _versions() -> dict:
     return {"jaxwalk": version("jaxwalk"), "jax": jax.__version__, "mujoco": mujoco.__version__}
 
 
-def run_case(case: CaseConfig, out: Path, *, config_path=None, log=print) -> dict:
+def run_case(case: CaseConfig, out: Path, *, config_path=None, log=print,
+             progress: bool = True) -> dict:
     """One case: search, assess, re-check with MuJoCo C, write the case folder."""
     t_start = time.perf_counter()
     problem = prepare(case, config_path)
@@ -179,7 +244,7 @@ def run_case(case: CaseConfig, out: Path, *, config_path=None, log=print) -> dic
         f"{case.width} m, step {case.step_time} s, Np {case.n_ctrl}, {case.n_via} via points, "
         f"{case.n_starts} starts, init {case.init}, {case.solver.dtype}")
     r = global_search(problem, n_starts=case.n_starts, seed=case.seed, strategy=case.init,
-                      dtype=case.solver.dtype, log=log)
+                      dtype=case.solver.dtype, log=log, progress=progress)
     n_conv = int(r.converged.sum())
     best = int(np.nanargmin(np.where(r.converged, r.cost, np.nan))) if n_conv else -1
     log(f"  solved in {r.solve_s:.1f} s: {n_conv}/{case.n_starts} converged, "

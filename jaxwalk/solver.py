@@ -45,16 +45,41 @@ Three inner minimisers are implemented (``ALSettings.inner``):
     max_backtracking_steps=max_linesearch, store_grad=True))`` (Armijo only),
     same nesting.
 
-Measured (float64, CPU, ``tests``-style problems; default settings except
-``max_outer=30, max_inner=100``; "solo" = evaluations of ``fun`` summed over
-the starts each solved alone (no vmap) , "vmap" = batched evaluations of
-``fun`` actually executed by ``jit(vmap(...))`` over the same starts, i.e. the
-run time; counted with a ``jax.debug.callback`` inside ``fun`` in a separate
-benchmark script)::
+Measured on this project's CPU machine, float64, the problems of
+``tests/test_solver.py`` (3 starts each), ``max_outer=30, max_inner=100``,
+``feas_tol = stat_tol = 1e-6``, other settings default.  Each cell is
+``solo / vmap (it)``: "solo" = evaluations of ``fun`` summed over the 3 starts
+each solved alone; "vmap" = batched evaluations of ``fun`` executed by
+``jit(vmap(al_minimize))`` over the 3 starts together (this is the run time);
+"it" = accepted inner iterations summed over the starts.  Evaluations were
+counted with a ``jax.debug.callback`` inside ``fun`` (benchmark script, not part
+of the package); every run reached the known optimum::
 
-    problem (starts)          lbfgs_wolfe       optax_zoom        optax_backtracking
-                              solo  / vmap      solo  / vmap      solo  / vmap
-    SEE _MEASUREMENTS_ BELOW
+    problem       lbfgs_wolfe        optax_zoom          optax_backtracking
+    hs6            209 /  84 (152)    273 / 378 (122)    1735 / 2458 (488)
+    hs7             93 /  34  (66)    148 / 106  (65)     477 /  197 (203)
+    hs21           140 /  59  (57)    188 / 280  (55)     395 /  671 (143)
+    hs35            72 /  29  (47)    166 / 120  (70)     448 /  175 (207)
+    hs71           292 / 109 (209)    786 / 682 (435)    1564 / 1003 (731)
+    qp             231 /  90 (182)    335 / 258 (213)     651 /  283 (323)
+    rosen_disk     132 /  51  (83)    201 / 198  (92)     595 /  258 (244)
+    projection     291 / 120 (222)    325 / 360 (161)     847 /  709 (419)
+    TOTAL         1460 / 576         2422 / 2382         6712 / 5754
+    TOTAL, tols 1e-3: 954 / 383       1309 / 1880         3936 / 4221
+
+Larger synthetic problem (n=100, m_eq=24 nearly linear equalities, m_in=4000
+nonlinear inequalities, nonconvex objective, 100 starts, default settings):
+batched evaluations 154 (lbfgs_wolfe), 558 (optax_zoom), 574
+(optax_backtracking); largest per-start count 154 / 170 / 334; CPU wall time
+about 2.5 s for lbfgs_wolfe against about 50 s for optax_zoom.  With 500 starts
+lbfgs_wolfe converged on all of them, at most 154 evaluations per start, 24-32 s
+on this shared 2-core CPU (of which about 14 s is the 154 batched
+``value_and_grad`` evaluations themselves).
+
+Ablations of lbfgs_wolfe (same table, tol 1e-6, TOTAL solo / vmap): defaults
+1460 / 576; without the inner-tolerance schedule (``inner_tol_init=0``) 1903 /
+748; resetting the L-BFGS memory at every multiplier update
+(``keep_memory=False``) 1915 / 703.
 
 Choice: ``"lbfgs_wolfe"``, because it needs the fewest ``fun`` evaluations both
 per start and -- by a wider margin -- under ``vmap``, which is the real use.
@@ -77,12 +102,14 @@ Reasons for the gap under vmap (verified by counting callbacks):
   line-search point).
 
 Warm start across outer iterations: ``x`` is kept; with ``keep_memory=True``
-(default) the L-BFGS curvature pairs are also kept (they approximate the Hessian
-of the previous merit, which changes little late in the solve); only the stored
-"previous gradient" is replaced by the gradient of the new merit at the same
-``x``, so the next pair is consistent.  ``keep_memory=False`` resets the memory
-after each multiplier update (first step then uses the last ``s.y/y.y``
-scaling).  The nested optax variants always restart the optimiser state.
+(default) the L-BFGS curvature pairs are also kept after a multiplier update that
+left the penalty unchanged (the pairs approximate the Hessian of the previous
+merit, which differs little); only the stored "previous gradient" is replaced by
+the gradient of the new merit at the same ``x``, so the next pair is consistent.
+When the penalty grew (the merit's curvature jumps), or with
+``keep_memory=False``, the memory is reset and the first step uses the last
+accepted ``s.y/y.y`` as scaling.  The nested optax variants restart the
+optimiser state at every outer iteration.
 
 Convergence test (after each inner minimisation, at its final ``x``):
 
@@ -98,13 +125,22 @@ Convergence test (after each inner minimisation, at its final ``x``):
   costs nothing.  The division by ``max(1, |f|)`` makes the test relative for
   large objectives and absolute for small ones.
 
+The division by ``max(1, |f|)`` means that an objective with a large constant
+offset loosens the test (HS21, ``f* = -99.96``, is solved only to about
+``stat_tol * 100`` in absolute gradient); shift such objectives or tighten
+``stat_tol``.
+
 The inner loop stops when ``||grad L_A||_inf <= tol_k * max(1, |f|)`` with
 ``tol_k = max(stat_tol, inner_tol_init * inner_tol_decay**k)`` (``k`` = outer
-iteration; with the defaults ``tol_k = stat_tol``), after ``max_inner``
-accepted steps, or when no descent is possible (line search fails along the
+iterations done; defaults ``1e-2 * 0.1**k``: looser solves while the
+multipliers are still poor), after ``max_inner`` accepted steps, after
+``stall_iters`` consecutive accepted steps without progress beyond rounding
+(``stall_tol``), or when no descent is possible (line search fails along the
 scaled steepest-descent direction).  The penalty is multiplied by
 ``penalty_growth`` (capped at ``penalty_max``) when ``kkt_violation > feas_tol``
 and it did not shrink below ``violation_decrease`` times its previous value.
+``max_fun_evals`` bounds the work of a start; under ``vmap`` the batch runs as
+long as its slowest start, so a cap bounds the run time.
 
 Robustness: a line-search trial whose ``f``, constraints or gradient are
 NaN/inf is rejected like one that increases the merit (the step is shrunk), so a
@@ -114,6 +150,20 @@ its gradient is non-finite at an accepted point (at ``x0`` or after a multiplier
 update), when every trial of a steepest-descent line search was non-finite, or
 when ``max|x| > x_max`` (divergence).  A failed start never affects the others
 (all arithmetic is per start).
+
+Precision: the working dtype is that of ``x0``; float32 works.  Its merit
+values resolve only about 7 digits, so the line search also accepts
+approximate-Wolfe steps (``ls_ftol``) and the inner loop stops on stalls
+(``stall_tol``, ``stall_iters``).  Measured in float32 with tolerances 1e-3: 966
+evaluations in total on the test problems (float64: 954), and the 500-start
+synthetic problem converged everywhere with at most 158 evaluations.
+Tolerances near float32 rounding (1e-6) are mostly unreachable: such starts end
+with ``converged=False`` through the stall, step-resolution and
+``max_stuck_outer`` tests (on average 50-320 evaluations per start, solo, on the test
+problems); at that noise floor a vmapped run may take a different path from the
+same start solved alone (one took about 800 evaluations).  The settings
+``keep_memory``, ``wolfe_c2``, ``ls_expand``, ``ls_ftol``, ``stall_*`` and
+``max_stuck_outer`` apply to ``lbfgs_wolfe`` only.
 """
 
 from __future__ import annotations
@@ -130,7 +180,10 @@ __all__ = [
     "ALResult",
     "ALState",
     "augmented_lagrangian",
+    "al_init",
     "al_minimize",
+    "al_result",
+    "al_resume",
     "max_violation",
 ]
 
@@ -159,8 +212,8 @@ class ALSettings(NamedTuple):
             loop), ``"optax_zoom"``, ``"optax_backtracking"``.  See the module
             docstring for the measured comparison.
         memory_size: L-BFGS memory (number of curvature pairs).
-        keep_memory: Keep the L-BFGS pairs across multiplier updates
-            (``lbfgs_wolfe`` only); otherwise reset them.
+        keep_memory: Keep the L-BFGS pairs across multiplier updates that left the
+            penalty unchanged (``lbfgs_wolfe`` only); otherwise reset them.
         max_linesearch: Maximum trials per line search.
         armijo_c1: Sufficient-decrease constant.
         wolfe_c2: Curvature constant of the weak Wolfe condition
@@ -172,9 +225,22 @@ class ALSettings(NamedTuple):
             ``max(stat_tol, inner_tol_init * inner_tol_decay**k)``.
         inner_tol_decay: See ``inner_tol_init``.
         x_max: A start with ``max|x| > x_max`` is declared diverged (failed).
-        stall_tol: The inner loop also stops when an accepted step decreases the
-            merit by no more than ``stall_tol * max(1, |merit|)`` (0: ``10 * eps``
-            of the working dtype, i.e. progress at rounding level).
+        stall_tol: An accepted step makes progress when it lowers the best merit
+            value of the current inner loop by more than ``stall_tol * max(1,
+            |merit|)`` (0: ``10 * eps`` of the working dtype) or halves the best
+            gradient norm.
+        stall_iters: The inner loop stops after this many consecutive accepted
+            steps without progress (rounding-level noise floor reached).
+        max_stuck_outer: Give up (not converged) after this many consecutive outer
+            iterations whose inner loop accepted no step although the gradient was
+            not small (the line search cannot move ``x``; only the multipliers and
+            the penalty would change; typically a tolerance below the resolution
+            of the working dtype).
+        ls_ftol: Approximate-Wolfe tolerance (Hager-Zhang): a trial whose merit
+            exceeds the current one by at most ``ls_ftol * max(1, |merit|)``
+            (0: ``100 * eps``) passes the decrease test if its slope is at most
+            ``0.8 |slope0|``, so the line search still works when merit
+            differences are at rounding level (float32).
         max_fun_evals: Hard cap on evaluations of ``fun`` per start (0: no cap
             beyond the one implied by the other limits).
     """
@@ -199,6 +265,9 @@ class ALSettings(NamedTuple):
     inner_tol_decay: float = 0.1
     x_max: float = 1e8
     stall_tol: float = 0.0
+    stall_iters: int = 5
+    max_stuck_outer: int = 3
+    ls_ftol: float = 0.0
     max_fun_evals: int = 0
 
 
@@ -309,8 +378,10 @@ def _all_finite(*arrays: jax.Array) -> jax.Array:
 def _check_settings(s: ALSettings) -> None:
     if s.inner not in _INNER_CHOICES:
         raise ValueError(f"ALSettings.inner must be one of {_INNER_CHOICES}, got {s.inner!r}")
-    if s.max_outer < 1 or s.max_inner < 1 or s.max_linesearch < 1 or s.memory_size < 1:
-        raise ValueError("max_outer, max_inner, max_linesearch, memory_size must be >= 1")
+    ints = ("max_outer", "max_inner", "max_linesearch", "memory_size", "stall_iters",
+            "max_stuck_outer")
+    if any(getattr(s, k) < 1 for k in ints):
+        raise ValueError(f"{', '.join(ints)} must be >= 1")
     if not (s.penalty_init > 0 and s.penalty_growth >= 1 and s.penalty_max >= s.penalty_init):
         raise ValueError("need penalty_init > 0, penalty_growth >= 1, penalty_max >= penalty_init")
     if not (0 < s.armijo_c1 < s.wolfe_c2 < 1):
@@ -423,8 +494,41 @@ def al_minimize(
     m_in = math.prod(out_shape[2].shape)
     merit = _make_merit(fun, args, dtype)
     if settings.inner == "lbfgs_wolfe":
-        return _solve_flat(merit, x0, settings, m_eq, m_in)
+        return _flat_result(_solve_flat(merit, x0, settings, m_eq, m_in))
     return _solve_nested(merit, x0, settings, m_eq, m_in)
+
+
+def _setup(fun, x0, settings, args):
+    _check_settings(settings)
+    if settings.inner != "lbfgs_wolfe":
+        raise ValueError("resumable solves (al_init / al_resume) need inner='lbfgs_wolfe'")
+    out_shape = jax.eval_shape(lambda x: fun(x, args), x0)
+    m_eq = math.prod(out_shape[1].shape)
+    m_in = math.prod(out_shape[2].shape)
+    return _make_merit(fun, args, x0.dtype), m_eq, m_in
+
+
+def al_init(fun: FunType, x0: jax.Array, settings: ALSettings = ALSettings(), args: Any = None):
+    """The state of :func:`al_minimize` before its first evaluation (one start; vmappable).
+
+    With :func:`al_resume` and :func:`al_result` the same solve runs in chunks, so that a caller
+    can report progress between them; the result is the same as al_minimize's.
+    """
+    x0 = jnp.asarray(x0)
+    merit, m_eq, m_in = _setup(fun, x0, settings, args)
+    return _solve_flat(merit, x0, settings, m_eq, m_in, run=False)
+
+
+def al_resume(fun: FunType, state, until_evals, settings: ALSettings = ALSettings(),
+              args: Any = None):
+    """Run the solve from `state` until it is done or has used `until_evals` evaluations."""
+    merit, m_eq, m_in = _setup(fun, state.x, settings, args)
+    return _solve_flat(merit, state.x, settings, m_eq, m_in, state=state, until=until_evals)
+
+
+def al_result(state) -> ALResult:
+    """The :class:`ALResult` of a (finished or interrupted) resumable solve."""
+    return _flat_result(state)
 
 
 # --------------------------------------------------------------------------------------
@@ -465,6 +569,11 @@ class _Flat(NamedTuple):
     forced: jax.Array
     seen_finite: jax.Array
     mode: jax.Array
+    # stall detection (per inner loop)
+    phi_best: jax.Array
+    gn_best: jax.Array
+    n_noprog: jax.Array
+    n_stuck: jax.Array  # consecutive outer iterations without an accepted step
     # bookkeeping
     k_inner: jax.Array
     n_inner: jax.Array
@@ -482,7 +591,13 @@ def _where(pred: jax.Array, a: Any, b: Any) -> Any:
     return jax.tree.map(lambda u, v: jnp.where(pred, u, v), a, b)
 
 
-def _solve_flat(merit, x0: jax.Array, s: ALSettings, m_eq: int, m_in: int) -> ALResult:
+def _solve_flat(merit, x0: jax.Array, s: ALSettings, m_eq: int, m_in: int, *, state=None,
+                until=None, run: bool = True) -> "_Flat":
+    """The flat solver's state after running (or, with run=False, before running).
+
+    `state` resumes an earlier state; `until` stops the loop once a start has used that many
+    evaluations (the caller reports progress between such chunks).
+    """
     dtype = x0.dtype
     itype = jnp.int32
     vg = jax.value_and_grad(merit, has_aux=True)
@@ -498,6 +613,7 @@ def _solve_flat(merit, x0: jax.Array, s: ALSettings, m_eq: int, m_in: int) -> AL
     inf = sc(jnp.inf)
     eps = float(jnp.finfo(dtype).eps)
     stall_tol = s.stall_tol if s.stall_tol > 0 else 10.0 * eps
+    ls_ftol = s.ls_ftol if s.ls_ftol > 0 else 100.0 * eps
     st0 = lbfgs.init(x0)
     max_evals = s.max_fun_evals if s.max_fun_evals > 0 else (
         s.max_outer * (s.max_inner * (s.max_linesearch + 1) + 2))
@@ -528,7 +644,11 @@ def _solve_flat(merit, x0: jax.Array, s: ALSettings, m_eq: int, m_in: int) -> AL
 
         # ---------------- line-search trial bookkeeping ----------------
         ls = ~eval_at_x
-        armijo = finite & (phi_e <= c.phi + s.armijo_c1 * c.t * c.slope0)
+        # sufficient decrease: Armijo, or approximately (merit unchanged up to
+        # rounding and the slope along d no longer strongly positive)
+        scale_phi = jnp.maximum(1.0, jnp.abs(c.phi))
+        approx = (phi_e <= c.phi + ls_ftol * scale_phi) & (slope_e <= -0.8 * c.slope0)
+        armijo = finite & ((phi_e <= c.phi + s.armijo_c1 * c.t * c.slope0) | approx)
         curv = slope_e >= s.wolfe_c2 * c.slope0
         accept_ls = ls & armijo & (curv | c.forced)
         up = armijo & ~curv  # step too short: new lower bracket
@@ -606,8 +726,17 @@ def _solve_flat(merit, x0: jax.Array, s: ALSettings, m_eq: int, m_in: int) -> AL
         # ---------------- inner termination & outer update ----------------
         tol = _inner_tol(s, c.n_outer, dtype) * jnp.maximum(1.0, jnp.abs(f_p))
         small_g = _inf_norm(g_p) <= tol
-        # accepted step whose decrease of the merit is at rounding level: stalled
-        stall = accept_ls & (c.phi - phi_e <= stall_tol * jnp.maximum(1.0, jnp.abs(c.phi)))
+        # stall: stall_iters consecutive accepted steps that neither lower the best
+        # merit value (beyond rounding) nor halve the best gradient norm
+        gn_p = _inf_norm(g_p)
+        better_phi = phi_e < c.phi_best - stall_tol * jnp.maximum(1.0, jnp.abs(c.phi_best))
+        better_g = gn_p < 0.5 * c.gn_best
+        n_noprog = jnp.where(better_phi | better_g, ic(0), c.n_noprog + 1)
+        n_noprog = jnp.where(accept_ls, n_noprog, c.n_noprog)
+        n_noprog = jnp.where(eval_at_x, ic(0), n_noprog)
+        phi_best = jnp.where(eval_at_x | (accept_ls & better_phi), phi_p, c.phi_best)
+        gn_best = jnp.where(eval_at_x | (accept_ls & better_g), gn_p, c.gn_best)
+        stall = accept_ls & (n_noprog >= s.stall_iters)
         inner_done = (
             new_pt & (small_g | (k_inner >= s.max_inner) | ~(slope0 < 0) | stall)) | (
             stagnate & ~ls_dead)
@@ -616,12 +745,18 @@ def _solve_flat(merit, x0: jax.Array, s: ALSettings, m_eq: int, m_in: int) -> AL
         n_evals = c.n_evals + jnp.where(c.done, 0, 1).astype(itype)
         failed = c.failed | eval_bad | ls_dead | diverged
         converged = c.converged | (inner_done & o.converged)
+        # an inner loop that could not move x although its gradient is not small
+        # (line search failed from the start); a small gradient is not "stuck": the
+        # multipliers may legitimately need several updates before x has to move
+        stuck = (k_inner == 0) & ~small_g
+        n_stuck = jnp.where(inner_done, jnp.where(stuck, c.n_stuck + 1, ic(0)), c.n_stuck)
         done = (
             c.done
             | failed
             | converged
             | (n_outer >= s.max_outer)
             | (n_evals >= max_evals)
+            | (n_stuck >= s.max_stuck_outer)
         )
 
         # ---------------- assemble the next carry ----------------
@@ -652,6 +787,10 @@ def _solve_flat(merit, x0: jax.Array, s: ALSettings, m_eq: int, m_in: int) -> AL
             n_ls=jnp.where(new_ls, ic(0), n_ls),
             forced=jnp.where(new_ls, False, fallback),
             seen_finite=jnp.where(new_ls, False, seen_finite),
+            phi_best=phi_best,
+            gn_best=gn_best,
+            n_noprog=n_noprog,
+            n_stuck=n_stuck,
             mode=jnp.where(inner_done, ic(_MODE_EVAL), jnp.where(new_ls, ic(_MODE_LS), c.mode)),
             k_inner=jnp.where(inner_done, ic(0), k_inner),
             n_inner=c.n_inner + jnp.where(accept_ls & ~c.done, 1, 0).astype(itype),
@@ -669,7 +808,9 @@ def _solve_flat(merit, x0: jax.Array, s: ALSettings, m_eq: int, m_in: int) -> AL
         return nxt
 
     def cond(c: _Flat) -> jax.Array:
-        return ~c.done
+        if until is None:
+            return ~c.done
+        return ~c.done & (c.n_evals < until)
 
     zeros_n = jnp.zeros_like(x0)
     init = _Flat(
@@ -698,6 +839,10 @@ def _solve_flat(merit, x0: jax.Array, s: ALSettings, m_eq: int, m_in: int) -> AL
         forced=jnp.asarray(False),
         seen_finite=jnp.asarray(False),
         mode=ic(_MODE_EVAL),
+        phi_best=inf,
+        gn_best=inf,
+        n_noprog=ic(0),
+        n_stuck=ic(0),
         k_inner=ic(0),
         n_inner=ic(0),
         n_outer=ic(0),
@@ -709,7 +854,14 @@ def _solve_flat(merit, x0: jax.Array, s: ALSettings, m_eq: int, m_in: int) -> AL
         failed=jnp.asarray(False),
         done=jnp.asarray(False),
     )
-    c = jax.lax.while_loop(cond, body, init)
+    if state is not None:
+        init = state
+    if not run:
+        return init
+    return jax.lax.while_loop(cond, body, init)
+
+
+def _flat_result(c: "_Flat") -> ALResult:
     return ALResult(
         x=c.x,
         f=c.f,

@@ -1,0 +1,85 @@
+"""The global search on a small problem: feasibility reached, results re-checked, files, resume."""
+
+import dataclasses
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxwalk import io, search
+from jaxwalk.config import CaseConfig, ConfigError, Solver
+from jaxwalk.verify import verify_best
+
+SMALL = CaseConfig(name="small", n_ctrl=8, n_via=16, n_starts=4, seed=3,
+                   solver=Solver(max_outer=30, max_inner=20, cost_samples=201))
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep")
+    run = search.run_case(SMALL, out, log=lambda s: None, progress=False)
+    return out / "small", run
+
+
+def test_small_search_reaches_feasible_stationary_solutions(small_run):
+    folder, run = small_run
+    sol = io.read_npz(folder / "solutions.npz")
+    assert run["summary"]["n_converged"] >= 1
+    conv = sol["converged"]
+    assert np.all(sol["max_violation"][conv] <= 1e-3)
+    assert np.all(sol["stationarity"][conv] <= search.STAT_TOL)
+    assert np.all(np.isfinite(sol["cost"][conv]))
+    assert run["summary"]["best_cost"] == pytest.approx(np.nanmin(np.where(conv, sol["cost"], np.nan)))
+    # every group holds at the via points for the best start
+    for g, m in run["summary"]["constraint_margins"].items():
+        assert m["max_violation"] <= 1e-3, g
+
+
+def test_best_solution_passes_the_mujoco_c_recheck(small_run, biped):
+    folder, run = small_run
+    best = io.read_npz(folder / "best.npz")
+    check = verify_best(biped, best)
+    assert check["consistency_rule_max_rel"] < 1e-9
+    assert check["stance_site_max_offset_m"] < 1e-9
+    assert check["cost_rel_diff"] < 0.01
+    # the torques recomputed from mj_inverse alone respect the torque limits
+    lim = biped.torque_limit
+    assert np.all(check["tau_c"] <= lim[:, 1] + 1e-3) and np.all(check["tau_c"] >= lim[:, 0] - 1e-3)
+    assert best["t"].shape == (201,) and best["qpos"].shape == (201, 19)
+    assert float(best["cost"]) == pytest.approx(run["summary"]["best_cost"], rel=1e-6)
+
+
+def test_files_follow_the_contract_and_a_rerun_skips(small_run, capsys):
+    folder, run = small_run
+    assert io.case_complete(folder)
+    sol = io.read_npz(folder / "solutions.npz")
+    assert sol["ctrl"].shape == (4, 12, 8) and sol["ctrl"].dtype == np.float64
+    assert sol["init_ctrl"].shape == (4, 12, 8)
+    saved = json.loads((folder / "run.json").read_text())
+    for key in ("robot", "stride", "width", "step_time", "n_ctrl", "n_via", "n_starts", "seed", "init"):
+        assert key in saved["config"]
+    assert saved["robot"]["leg_joints"][0] == "left_hip_yaw"
+    for f in ("histogram.png", "knee_speed.png", "swing_foot.png", "com_zmp.png", "summary.md"):
+        assert (folder / f).stat().st_size > 1000
+    before = (folder / "run.json").stat().st_mtime_ns
+    assert search.run_sweep([SMALL], folder.parent) == 0
+    assert "skipped" in capsys.readouterr().out
+    assert (folder / "run.json").stat().st_mtime_ns == before
+
+
+def test_a_diverging_start_does_not_disturb_the_others(biped):
+    prob = search.P.make_problem(biped, SMALL)
+    ctrl, _ = search.initial_guesses(prob, search.jax.random.PRNGKey(0), 3, "arc", "float32")
+    x0 = prob.x_of(ctrl)
+    settings = search.settings_of(SMALL)._replace(max_outer=3)
+    clean = search.solve_all(prob, x0, settings)
+    poisoned = search.solve_all(prob, x0.at[1].set(jnp.nan), settings)
+    assert bool(poisoned.failed[1]) and not bool(clean.failed[1])
+    for i in (0, 2):
+        np.testing.assert_array_equal(np.asarray(poisoned.x[i]), np.asarray(clean.x[i]))
+
+
+def test_unreachable_stride_rejected_before_compiling():
+    with pytest.raises(ConfigError, match="stride"):
+        search.prepare(dataclasses.replace(SMALL, stride=2.5))

@@ -1,0 +1,403 @@
+"""Tests of the augmented-Lagrangian solver on problems with known constrained optima."""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxwalk.solver import ALResult, ALSettings, al_minimize, augmented_lagrangian
+
+F64 = jnp.float64
+
+
+@pytest.fixture(autouse=True)
+def _x64():
+    """Run every test of this module in float64 without changing the global default."""
+    with jax.enable_x64(True):
+        yield
+
+
+def _empty(x):
+    return jnp.zeros((0,), x.dtype)
+
+
+class Problem(NamedTuple):
+    name: str
+    fun: Callable  # fun(x, args) -> (f, c_eq, c_in)
+    x0s: np.ndarray  # (n_starts, n)
+    x_star: np.ndarray
+    f_star: float
+    lam_eq: np.ndarray | None  # known multipliers (None: not checked)
+    lam_in: np.ndarray | None
+    args: Any = None
+    x_tol: float = 1e-3
+
+
+# ---------------------------------------------------------------- Hock-Schittkowski
+
+
+def hs6(x, args):
+    f = (1.0 - x[0]) ** 2
+    return f, jnp.array([10.0 * (x[1] - x[0] ** 2)]), _empty(x)
+
+
+def hs7(x, args):
+    f = jnp.log1p(x[0] ** 2) - x[1]
+    return f, jnp.array([(1.0 + x[0] ** 2) ** 2 + x[1] ** 2 - 4.0]), _empty(x)
+
+
+def hs21(x, args):
+    f = 0.01 * x[0] ** 2 + x[1] ** 2 - 100.0
+    c_in = jnp.array(
+        [-(10.0 * x[0] - x[1] - 10.0), 2.0 - x[0], x[0] - 50.0, -50.0 - x[1], x[1] - 50.0]
+    )
+    return f, _empty(x), c_in
+
+
+def hs35(x, args):
+    x1, x2, x3 = x
+    f = 9 - 8 * x1 - 6 * x2 - 4 * x3 + 2 * x1**2 + 2 * x2**2 + x3**2 + 2 * x1 * x2 + 2 * x1 * x3
+    c_in = jnp.concatenate([jnp.array([x1 + x2 + 2 * x3 - 3.0]), -x])
+    return f, _empty(x), c_in
+
+
+def hs71(x, args):
+    x1, x2, x3, x4 = x
+    f = x1 * x4 * (x1 + x2 + x3) + x3
+    c_eq = jnp.array([jnp.sum(x**2) - 40.0])
+    c_in = jnp.concatenate([jnp.array([25.0 - x1 * x2 * x3 * x4]), 1.0 - x, x - 5.0])
+    return f, c_eq, c_in
+
+
+# ---------------------------------------------------------------- convex QP (closed form)
+
+
+def _make_qp(seed: int = 0, n: int = 8, m: int = 6, n_active: int = 3):
+    """QP 0.5 x'Qx + q'x s.t. A x <= b, built from a chosen KKT point."""
+    rng = np.random.default_rng(seed)
+    r = rng.standard_normal((n, n))
+    q_mat = r @ r.T / n + np.eye(n)
+    a_mat = rng.standard_normal((m, n))
+    x_star = rng.standard_normal(n)
+    lam = np.zeros(m)
+    lam[:n_active] = rng.uniform(0.5, 2.0, n_active)
+    q_vec = -q_mat @ x_star - a_mat.T @ lam
+    b = a_mat @ x_star
+    b[n_active:] += rng.uniform(0.5, 1.5, m - n_active)  # inactive: strict slack
+    f_star = 0.5 * x_star @ q_mat @ x_star + q_vec @ x_star
+
+    def qp(x, args):
+        qj, qv, aj, bj = (jnp.asarray(v, x.dtype) for v in (q_mat, q_vec, a_mat, b))
+        return 0.5 * x @ (qj @ x) + qv @ x, _empty(x), aj @ x - bj
+
+    return qp, x_star, f_star, lam
+
+
+# ---------------------------------------------------------------- Rosenbrock in the unit disk
+
+
+def rosen_disk(x, args):
+    f = (1.0 - x[0]) ** 2 + 100.0 * (x[1] - x[0] ** 2) ** 2
+    return f, _empty(x), jnp.array([x[0] ** 2 + x[1] ** 2 - 1.0])
+
+
+def _rosen_disk_solution():
+    """Optimum on the unit circle (the unconstrained minimiser (1,1) is outside)."""
+
+    def r(th):
+        c, s = np.cos(th), np.sin(th)
+        return (1 - c) ** 2 + 100 * (s - c**2) ** 2
+
+    th = np.linspace(0.0, np.pi / 2, 200001)
+    th0 = th[np.argmin(r(th))]
+    lo, hi = th0 - 1e-4, th0 + 1e-4
+    g = (np.sqrt(5) - 1) / 2
+    for _ in range(200):  # golden section
+        a, b = hi - g * (hi - lo), lo + g * (hi - lo)
+        if r(a) < r(b):
+            hi = b
+        else:
+            lo = a
+    th0 = 0.5 * (lo + hi)
+    x = np.array([np.cos(th0), np.sin(th0)])
+    grad_f = np.array([-2 * (1 - x[0]) - 400 * x[0] * (x[1] - x[0] ** 2), 200 * (x[1] - x[0] ** 2)])
+    lam = -grad_f @ (2 * x) / (4 * x @ x)  # grad f + lam * 2x = 0
+    return x, float(r(th0)), lam
+
+
+# ---------------------------------------------- projection onto a box and a hyperplane
+
+
+def _make_projection(seed: int = 1, n: int = 60):
+    """min 0.5|x-p|^2 s.t. sum(x) = s, l <= x <= u: x = clip(p - nu, l, u)."""
+    rng = np.random.default_rng(seed)
+    p = rng.normal(0.0, 2.0, n)
+    lo = -np.ones(n)
+    up = np.ones(n)
+    target = 5.0
+    a, b = -10.0, 10.0
+    for _ in range(200):  # bisection on nu: sum(clip(p - nu)) is decreasing
+        nu = 0.5 * (a + b)
+        if np.clip(p - nu, lo, up).sum() > target:
+            a = nu
+        else:
+            b = nu
+    nu = 0.5 * (a + b)
+    x_star = np.clip(p - nu, lo, up)
+    lam_up = np.maximum(0.0, p - nu - up)  # c = x - u
+    lam_lo = np.maximum(0.0, lo - p + nu)  # c = l - x
+    f_star = 0.5 * np.sum((x_star - p) ** 2)
+
+    def proj(x, args):
+        pj, lj, uj = (jnp.asarray(v, x.dtype) for v in (p, lo, up))
+        f = 0.5 * jnp.sum((x - pj) ** 2)
+        return f, jnp.array([jnp.sum(x) - target]), jnp.concatenate([lj - x, x - uj])
+
+    return proj, x_star, f_star, np.array([nu]), np.concatenate([lam_lo, lam_up])
+
+
+def _problems() -> list[Problem]:
+    rng = np.random.default_rng(42)
+    qp, qx, qf, qlam = _make_qp()
+    rx, rf, rlam = _rosen_disk_solution()
+    pr, px, pf, plam_eq, plam_in = _make_projection()
+    hs71_x = np.array([1.0, 4.7429994, 3.8211503, 1.3794082])
+    return [
+        Problem("hs6", hs6, np.array([[-1.2, 1.0], [0.5, 0.5], [2.0, -1.0]]),
+                np.array([1.0, 1.0]), 0.0, np.array([0.0]), None),
+        Problem("hs7", hs7, np.array([[2.0, 2.0], [-1.0, 1.0], [0.5, 3.0]]),
+                np.array([0.0, np.sqrt(3.0)]), -np.sqrt(3.0),
+                np.array([1.0 / (2.0 * np.sqrt(3.0))]), None),
+        Problem("hs21", hs21, np.array([[-1.0, -1.0], [10.0, 5.0], [3.0, -2.0]]),
+                np.array([2.0, 0.0]), -99.96, None,
+                np.array([0.0, 0.04, 0.0, 0.0, 0.0])),
+        Problem("hs35", hs35, np.array([[0.5, 0.5, 0.5], [0.0, 0.0, 0.0], [2.0, 1.0, 1.0]]),
+                np.array([4.0 / 3.0, 7.0 / 9.0, 4.0 / 9.0]), 1.0 / 9.0, None,
+                np.array([2.0 / 9.0, 0.0, 0.0, 0.0])),
+        Problem("hs71", hs71, np.array([[1.0, 5.0, 5.0, 1.0], [2.0, 4.0, 4.0, 2.0],
+                                        [1.5, 4.5, 3.5, 1.5]]),
+                hs71_x, 17.0140173, None, None),
+        Problem("qp", qp, rng.standard_normal((3, qx.size)) * 2.0, qx, qf, None, qlam),
+        Problem("rosen_disk", rosen_disk, np.array([[-1.2, 1.0], [0.0, 0.0], [0.5, -0.8]]),
+                rx, rf, None, np.array([rlam])),
+        Problem("projection", pr, rng.uniform(-3.0, 3.0, (3, px.size)), px, pf,
+                plam_eq, plam_in),
+    ]
+
+
+PROBLEMS = _problems()
+SETTINGS = ALSettings(max_outer=30, max_inner=100, stat_tol=1e-6, feas_tol=1e-6)
+
+
+def _solve_batch(prob: Problem, settings: ALSettings, dtype=F64) -> ALResult:
+    x0s = jnp.asarray(prob.x0s, dtype)
+    solve = jax.jit(jax.vmap(lambda x0: al_minimize(prob.fun, x0, settings, prob.args)))
+    return solve(x0s)
+
+
+@pytest.mark.parametrize("prob", PROBLEMS, ids=[p.name for p in PROBLEMS])
+def test_known_optimum(prob: Problem):
+    res = _solve_batch(prob, SETTINGS)
+    n_starts = prob.x0s.shape[0]
+    assert res.x.shape == prob.x0s.shape
+    for i in range(n_starts):
+        msg = f"{prob.name} start {i}: {jax.tree.map(lambda a: a[i], res)}"
+        assert bool(res.converged[i]), msg
+        assert not bool(res.failed[i]), msg
+        assert float(res.max_violation[i]) <= SETTINGS.feas_tol, msg
+        assert float(res.stationarity[i]) <= SETTINGS.stat_tol, msg
+        np.testing.assert_allclose(res.x[i], prob.x_star, atol=prob.x_tol, err_msg=msg)
+        np.testing.assert_allclose(float(res.f[i]), prob.f_star, atol=1e-4, rtol=1e-6,
+                                   err_msg=msg)
+        if prob.lam_eq is not None:
+            np.testing.assert_allclose(res.lam_eq[i], prob.lam_eq, atol=1e-3, err_msg=msg)
+        if prob.lam_in is not None:
+            np.testing.assert_allclose(res.lam_in[i], prob.lam_in, atol=1e-3, err_msg=msg)
+        assert int(res.n_fun_evals[i]) > 0
+        assert int(res.n_outer[i]) >= 1
+
+
+def test_augmented_lagrangian_formula():
+    f = jnp.asarray(1.5)
+    c_eq = jnp.array([0.3, -0.2])
+    c_in = jnp.array([-1.0, 0.5, 0.0])
+    lam_eq = jnp.array([1.0, 2.0])
+    lam_in = jnp.array([3.0, 0.0, 1.0])
+    mu = 10.0
+    ref = (1.5 + (0.3 - 0.4) + 5.0 * (0.09 + 0.04)
+           + ((max(0.0, 3.0 - 10.0) ** 2 - 9.0) + (5.0**2 - 0.0) + (1.0 - 1.0)) / 20.0)
+    np.testing.assert_allclose(
+        float(augmented_lagrangian(f, c_eq, c_in, lam_eq, lam_in, mu)), ref, rtol=1e-12)
+    # gradient w.r.t. the constraints gives the first-order multiplier update
+    g_eq, g_in = jax.grad(augmented_lagrangian, argnums=(1, 2))(f, c_eq, c_in, lam_eq, lam_in, mu)
+    np.testing.assert_allclose(g_eq, lam_eq + mu * c_eq, rtol=1e-12)
+    np.testing.assert_allclose(g_in, jnp.maximum(0.0, lam_in + mu * c_in), rtol=1e-12)
+
+
+def _poisoned_hs71(x, mode):
+    """hs71 (mode 0), NaN everywhere (mode 1), unbounded below -> x diverges (mode 2)."""
+    f, c_eq, c_in = hs71(x, None)
+    f = jnp.where(mode == 1, jnp.nan, jnp.where(mode == 2, -jnp.sum(x), f))
+    keep = mode != 2
+    return f, jnp.where(keep, c_eq, 0.0), jnp.where(keep, c_in, -1.0)
+
+
+def _nan_region_hs71(x, args):
+    # undefined (NaN) for x4 > 3, a region the line search must back away from
+    f, c_eq, c_in = hs71(x, None)
+    return jnp.where(x[3] > 3.0, jnp.nan, f), c_eq, c_in
+
+
+def test_nan_start_is_isolated():
+    x0s = jnp.asarray(
+        [[1.0, 5.0, 5.0, 1.0], [2.0, 4.0, 4.0, 2.0], [1.5, 4.5, 3.5, 1.5], [1.0, 2.0, 3.0, 4.0]],
+        F64)
+    mode = jnp.array([0, 1, 0, 2])
+    s = SETTINGS._replace(x_max=1e6)
+    batch = jax.jit(jax.vmap(lambda x0, p: al_minimize(_poisoned_hs71, x0, s, p)))(x0s, mode)
+    # NaN at the start: failed and frozen at x0
+    assert bool(batch.failed[1]) and not bool(batch.converged[1])
+    np.testing.assert_array_equal(batch.x[1], x0s[1])
+    # divergence mid-run: failed, frozen at its last finite (not yet diverged) iterate
+    assert bool(batch.failed[3]) and not bool(batch.converged[3])
+    assert np.all(np.isfinite(np.asarray(batch.x[3])))
+    assert float(jnp.max(jnp.abs(batch.x[3]))) <= s.x_max
+    assert int(batch.n_inner[3]) > 0
+    # the healthy starts give exactly what they give when solved alone
+    solo = jax.jit(lambda x0, p: al_minimize(_poisoned_hs71, x0, s, p))
+    for i in (0, 2):
+        one = solo(x0s[i], mode[i])
+        assert bool(batch.converged[i]) and bool(one.converged)
+        assert not bool(batch.failed[i])
+        for name in ("x", "f", "lam_eq", "lam_in", "penalty"):
+            np.testing.assert_allclose(getattr(batch, name)[i], getattr(one, name),
+                                       rtol=1e-8, atol=1e-10, err_msg=name)
+        for name in ("n_fun_evals", "n_inner", "n_outer"):
+            assert int(getattr(batch, name)[i]) == int(getattr(one, name)), name
+        assert np.all(np.isfinite(np.asarray(batch.lam_in[i])))
+        np.testing.assert_allclose(batch.x[i], PROBLEMS[4].x_star, atol=1e-3)
+
+
+def test_nan_region_is_avoided():
+    x0 = jnp.asarray([1.0, 5.0, 5.0, 1.0], F64)
+    res = jax.jit(lambda x0: al_minimize(_nan_region_hs71, x0, SETTINGS))(x0)
+    assert bool(res.converged) and not bool(res.failed)
+    np.testing.assert_allclose(res.x, PROBLEMS[4].x_star, atol=1e-3)
+
+
+def _infeasible(x, args):
+    return jnp.sum(x**2), _empty(x), jnp.concatenate([x + 1.0, 1.0 - x])
+
+
+def test_infeasible_not_converged():
+    s = ALSettings(max_outer=15, max_inner=50)
+    x0s = jnp.asarray([[0.3], [-2.0], [5.0]], F64)
+    res = jax.jit(jax.vmap(lambda x0: al_minimize(_infeasible, x0, s)))(x0s)
+    assert not np.any(np.asarray(res.converged))
+    assert np.all(np.asarray(res.max_violation) > 0.5)
+    assert np.all(np.isfinite(np.asarray(res.x)))
+
+
+def _unbounded(x, args):
+    return -jnp.sum(x), _empty(x), _empty(x)
+
+
+def test_unbounded_fails():
+    s = ALSettings(max_outer=5, max_inner=200, x_max=1e6)
+    res = jax.jit(lambda x0: al_minimize(_unbounded, x0, s))(jnp.zeros(3, F64))
+    assert bool(res.failed) and not bool(res.converged)
+    assert np.all(np.isfinite(np.asarray(res.x)))
+
+
+def test_unconstrained_rosenbrock():
+    def rosen(x, args):
+        return jnp.sum(100.0 * (x[1:] - x[:-1] ** 2) ** 2 + (1 - x[:-1]) ** 2), _empty(x), _empty(x)
+
+    res = jax.jit(lambda x0: al_minimize(rosen, x0, SETTINGS))(jnp.zeros(5, F64))
+    assert bool(res.converged)
+    np.testing.assert_allclose(res.x, np.ones(5), atol=1e-4)
+
+
+@pytest.mark.parametrize("x64", [False, True], ids=["x64_off", "x64_on"])
+def test_float32(x64: bool):
+    prob = PROBLEMS[4]  # hs71
+    s = ALSettings(max_outer=30, max_inner=100, feas_tol=1e-3, stat_tol=1e-3)
+    with jax.enable_x64(x64):
+        res = _solve_batch(prob, s, dtype=jnp.float32)
+    assert res.x.dtype == jnp.float32 and res.f.dtype == jnp.float32
+    assert res.lam_in.dtype == jnp.float32
+    assert np.all(np.asarray(res.converged)), res
+    assert not np.any(np.asarray(res.failed))
+    assert np.all(np.asarray(res.max_violation) <= s.feas_tol)
+    np.testing.assert_allclose(res.x, np.broadcast_to(prob.x_star, res.x.shape), atol=2e-2)
+    np.testing.assert_allclose(res.f, prob.f_star, rtol=1e-3)
+
+
+@pytest.mark.parametrize("inner", ["optax_zoom", "optax_backtracking"])
+def test_alternative_inner_minimisers(inner):
+    prob = PROBLEMS[3]  # hs35
+    s = SETTINGS._replace(inner=inner)
+    res = _solve_batch(prob, s)
+    assert np.all(np.asarray(res.converged)), res
+    np.testing.assert_allclose(res.x, np.broadcast_to(prob.x_star, res.x.shape), atol=1e-3)
+
+
+def test_reset_memory_option():
+    prob = PROBLEMS[4]
+    res = _solve_batch(prob, SETTINGS._replace(keep_memory=False))
+    assert np.all(np.asarray(res.converged))
+    np.testing.assert_allclose(res.x, np.broadcast_to(prob.x_star, res.x.shape), atol=1e-3)
+
+
+def test_bad_settings():
+    with pytest.raises(ValueError):
+        al_minimize(hs6, jnp.zeros(2), ALSettings(inner="adam"))
+
+
+def test_fun_traced_once_with_gradient():
+    """One traced copy of fun's gradient in the default solver (plus one shape probe)."""
+    n_traces = {"n": 0}
+
+    def fun(x, args):
+        n_traces["n"] += 1
+        return hs71(x, args)
+
+    x0s = jnp.asarray(PROBLEMS[4].x0s, F64)
+    jax.jit(jax.vmap(lambda x0: al_minimize(fun, x0, SETTINGS))).lower(x0s)
+    assert n_traces["n"] <= 2  # jax.eval_shape + the single value_and_grad in the loop body
+
+
+def test_static_jit_and_eval_cap():
+    solve = jax.jit(al_minimize, static_argnums=(0, 2))
+    s = SETTINGS._replace(max_fun_evals=7)
+    res = solve(hs71, jnp.asarray([1.0, 5.0, 5.0, 1.0], F64), s)
+    assert int(res.n_fun_evals) == 7 and not bool(res.converged) and not bool(res.failed)
+    assert np.all(np.isfinite(np.asarray(res.x)))
+
+
+def test_resumable_solve_in_chunks_equals_one_solve():
+    """al_init / al_resume / al_result in chunks of evaluations give al_minimize's answer."""
+    from jaxwalk.solver import ALSettings, al_init, al_minimize, al_result, al_resume
+
+    def fun(x, args=None):
+        return ((1 - x[0]) ** 2, jnp.array([10 * (x[1] - x[0] ** 2)]), jnp.zeros((0,)))
+
+    s = ALSettings(max_outer=20, max_inner=50, feas_tol=1e-8, stat_tol=1e-8)
+    x0 = jnp.array([[-1.2, 1.0], [0.5, 0.5]])
+    whole = jax.vmap(lambda x: al_minimize(fun, x, s))(x0)
+    state = jax.vmap(lambda x: al_init(fun, x, s))(x0)
+    resume = jax.jit(jax.vmap(lambda st, u: al_resume(fun, st, u, s), in_axes=(0, None)))
+    until = 0
+    for _ in range(1000):
+        until += 7
+        state = resume(state, until)
+        if bool(jnp.all(state.done)):
+            break
+    chunked = al_result(state)
+    np.testing.assert_array_equal(np.asarray(chunked.x), np.asarray(whole.x))
+    np.testing.assert_array_equal(np.asarray(chunked.n_fun_evals), np.asarray(whole.n_fun_evals))
+    assert bool(jnp.all(chunked.converged))
