@@ -185,7 +185,7 @@ def test_report_case_writes_every_figure_and_the_summary(tmp_path):
         rate = f"{100 * c['n_converged'] / c['n_starts']:.1f} %"
         assert f"| {s} | {c['n_starts']} | {c['n_converged']} | {rate} |" in text
     assert f"{best / 0.8:.1f} W" in text and "0.375 m/s" in text
-    assert "| zmp | 0.0002 | -0.0002 | m |" in text
+    assert "| zmp | 0.0002 | -0.0002 | - | m |" in text
     assert "capture-point controller | 35.00 J/step" in text
     assert "| wall | 95.2 s |" in text and "| mujoco | 3.17.0 |" in text
 
@@ -222,6 +222,10 @@ def test_report_dir_covers_every_case_and_skips_unfinished_ones(tmp_path):
     write_case(tmp_path / "b", seed=1)
     (tmp_path / "c").mkdir()  # an interrupted case: no run.json yet
     written = report.report_dir(tmp_path)
+    sweep_summary = written.pop()  # the sweep-level table comes last
+    assert sweep_summary == tmp_path / "summary.md"
+    text = sweep_summary.read_text()
+    assert "[a](a/summary.md)" in text and "[b](b/summary.md)" in text and "/c/" not in text
     assert sorted({p.parent.name for p in written}) == ["a", "b"]
     assert len(written) == 2 * (len(report.FIGURES) + 1)
     assert report.report_dir(tmp_path / "a") == written[: len(written) // 2]  # one case folder
