@@ -33,8 +33,11 @@ def _median_time(fn, repeats: int) -> float:
 def _states(robot, n, seed=0):
     rng = np.random.default_rng(seed)
     lo, hi = robot.angle_limit.T
-    return (rng.uniform(lo + 0.05, hi - 0.05, (n, 12)), rng.uniform(-2, 2, (n, 12)),
-            rng.uniform(-20, 20, (n, 12)))
+    return (
+        rng.uniform(lo + 0.05, hi - 0.05, (n, 12)),
+        rng.uniform(-2, 2, (n, 12)),
+        rng.uniform(-20, 20, (n, 12)),
+    )
 
 
 def time_c_inverse(robot, qpos, qvel, qacc, repeats=5) -> float:
@@ -56,20 +59,27 @@ def time_c_inverse(robot, qpos, qvel, qacc, repeats=5) -> float:
         m.opt.disableflags = saved
 
 
-def bench_dynamics(starts=500, via=48, repeats=5, out="results/bench/dynamics.json",
-                   mjx_batch=2400) -> dict:
+def bench_dynamics(
+    starts=500, via=48, repeats=5, out="results/bench/dynamics.json", mjx_batch=2400
+) -> dict:
     """Time jaxwalk's stance dynamics against mj_inverse (C) and a straight vmap(mjx.inverse)."""
     robot = load_robot("biped12")
     n = starts * via
     q, qd, qdd = _states(robot, n)
-    res = {"states": n, "batch": [starts, via], "repeats": repeats,
-           "cores": len(os.sched_getaffinity(0)), "device": str(jax.devices()[0]),
-           "cpu": platform.processor() or platform.machine(),
-           "xla_flags": os.environ.get("XLA_FLAGS", ""),
-           "versions": {"jax": jax.__version__, "mujoco": mujoco.__version__}}
+    res = {
+        "states": n,
+        "batch": [starts, via],
+        "repeats": repeats,
+        "cores": len(os.sched_getaffinity(0)),
+        "device": str(jax.devices()[0]),
+        "cpu": platform.processor() or platform.machine(),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "versions": {"jax": jax.__version__, "mujoco": mujoco.__version__},
+    }
     ref = stance_dynamics(robot, q[:2000], qd[:2000], qdd[:2000])
-    c_s = time_c_inverse(robot, np.asarray(ref.qpos), np.asarray(ref.qvel), np.asarray(ref.qacc),
-                         repeats)
+    c_s = time_c_inverse(
+        robot, np.asarray(ref.qpos), np.asarray(ref.qvel), np.asarray(ref.qacc), repeats
+    )
     res["c_mj_inverse_us"] = c_s * 1e6
     print(f"MuJoCo C mj_inverse (1 core): {c_s * 1e6:8.2f} us/state")
 
@@ -88,19 +98,24 @@ def bench_dynamics(starts=500, via=48, repeats=5, out="results/bench/dynamics.js
                 t0 = time.perf_counter()
                 jax.block_until_ready(fn(*args))
                 compile_s = time.perf_counter() - t0
-                per = _median_time(lambda fn=fn: fn(*args), repeats) / n
+                per = _median_time(lambda fn=fn, args=args: fn(*args), repeats) / n
                 ratio = per * res["cores"] / c_s
-                res[f"jaxwalk_{label}_{name}"] = {"us_per_state": per * 1e6,
-                                                  "us_per_state_per_core": per * 1e6 * res["cores"],
-                                                  "ratio_to_c_per_core": ratio,
-                                                  "first_call_s": compile_s}
-                print(f"jaxwalk {label:15s} {name}: {per * 1e6:8.2f} us/state "
-                      f"({per * 1e6 * res['cores']:.2f} per core, {ratio:.2f}x C), "
-                      f"first call {compile_s:.1f} s")
+                res[f"jaxwalk_{label}_{name}"] = {
+                    "us_per_state": per * 1e6,
+                    "us_per_state_per_core": per * 1e6 * res["cores"],
+                    "ratio_to_c_per_core": ratio,
+                    "first_call_s": compile_s,
+                }
+                print(
+                    f"jaxwalk {label:15s} {name}: {per * 1e6:8.2f} us/state "
+                    f"({per * 1e6 * res['cores']:.2f} per core, {ratio:.2f}x C), "
+                    f"first call {compile_s:.1f} s"
+                )
 
     if mjx_batch:
-        res["mjx_straight_float32"] = _bench_mjx(robot, q[:mjx_batch], qd[:mjx_batch],
-                                                 qdd[:mjx_batch], repeats, c_s, res["cores"])
+        res["mjx_straight_float32"] = _bench_mjx(
+            robot, q[:mjx_batch], qd[:mjx_batch], qdd[:mjx_batch], repeats, c_s, res["cores"]
+        )
     res["target"] = "value_and_grad float32 <= 10x the C forward call per core"
     res["target_met"] = res["jaxwalk_value_and_grad_float32"]["ratio_to_c_per_core"] <= 10
     if out:
@@ -132,13 +147,13 @@ def _bench_mjx(robot, q, qd, qdd, repeats, c_s, cores) -> dict:
         jax.block_until_ready(fn(qpos, qvel, qacc))
         per = _median_time(lambda fn=fn: fn(qpos, qvel, qacc), repeats) / n
         out[label] = {"us_per_state": per * 1e6, "ratio_to_c_per_core": per * cores / c_s}
-        print(f"vmap(mjx.inverse) {label:15s} float32: {per * 1e6:8.2f} us/state "
-              f"({per * cores / c_s:.2f}x C per core; {n} states)")
+        print(
+            f"vmap(mjx.inverse) {label:15s} float32: {per * 1e6:8.2f} us/state "
+            f"({per * cores / c_s:.2f}x C per core; {n} states)"
+        )
     return out
 
 
 def main_dynamics(args) -> int:
     bench_dynamics(starts=args.starts, via=args.via, repeats=args.repeats, out=args.out)
     return 0
-
-

@@ -63,9 +63,13 @@ def cmd_check(args) -> int:
             full[robot.leg_dofs] = out.tau[i]
             rhs = full + np.vstack([jp, jr]).T @ np.asarray(out.wrench[i])
             rows = np.r_[0:6, robot.leg_dofs]
-            worst = max(worst, np.abs(rhs - d.qfrc_inverse)[rows].max() / np.abs(d.qfrc_inverse).max())
-    print(f"dynamics check against mj_inverse (16 random states, both stances): "
-          f"max relative error {worst:.2e}")
+            worst = max(
+                worst, np.abs(rhs - d.qfrc_inverse)[rows].max() / np.abs(d.qfrc_inverse).max()
+            )
+    print(
+        f"dynamics check against mj_inverse (16 random states, both stances): "
+        f"max relative error {worst:.2e}"
+    )
     return 0 if worst < 1e-8 else 1
 
 
@@ -74,12 +78,18 @@ def cmd_bench(args) -> int:
     if args.what == "dynamics":
         from jaxwalk.bench import bench_dynamics
 
-        bench_dynamics(starts=args.starts, via=args.via, repeats=args.repeats,
-                       out=args.out or "results/bench/dynamics.json")
+        bench_dynamics(
+            starts=args.starts,
+            via=args.via,
+            repeats=args.repeats,
+            out=args.out or "results/bench/dynamics.json",
+        )
         return 0
     from jaxwalk.search import bench_search
 
-    bench_search(config=args.config, starts=args.starts, out=args.out or "results/bench/search.json")
+    bench_search(
+        config=args.config, starts=args.starts, out=args.out or "results/bench/search.json"
+    )
     return 0
 
 

@@ -41,7 +41,7 @@ class StanceDynamics(NamedTuple):
     com: jnp.ndarray
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _inertia(robot: Robot):
     """Per body: mass, COM in the body frame, 3x3 inertia about the COM in the body frame."""
     m = robot.mj_model
@@ -98,8 +98,12 @@ def joint_torques_and_wrench(robot: Robot, stance: str, bodies, motions, q, qd, 
         dof = int(robot.leg_dofs[k])
         jnt = int(m.dof_jntid[dof])
         springref = float(m.qpos_spring[m.jnt_qposadr[jnt]])
-        t = sp.add(t, sp.mul(float(m.dof_armature[dof]), qdd[k]), sp.mul(float(m.dof_damping[dof]), qd[k]),
-                   sp.mul(float(m.jnt_stiffness[jnt]), sp.sub(q[k], springref)))
+        t = sp.add(
+            t,
+            sp.mul(float(m.dof_armature[dof]), qdd[k]),
+            sp.mul(float(m.dof_damping[dof]), qd[k]),
+            sp.mul(float(m.jnt_stiffness[jnt]), sp.sub(q[k], springref)),
+        )
         tau.append(t)
     moment, force = sub[p.path[0]]
     return tau, (force, moment)
@@ -133,8 +137,13 @@ def stance_dynamics(robot: Robot, q, qd, qdd, stance: str = "left") -> StanceDyn
         return jnp.stack([jnp.broadcast_to(jnp.asarray(x, like.dtype), like.shape) for x in v], -1)
 
     return StanceDynamics(
-        qpos=qpos, qvel=qvel, qacc=qacc, tau=st(tau), wrench=st(tuple(force) + tuple(moment)),
-        zmp=st(zmp_of(force, moment)), com=st(kin.com_of(robot, bodies)),
+        qpos=qpos,
+        qvel=qvel,
+        qacc=qacc,
+        tau=st(tau),
+        wrench=st(tuple(force) + tuple(moment)),
+        zmp=st(zmp_of(force, moment)),
+        com=st(kin.com_of(robot, bodies)),
     )
 
 

@@ -50,8 +50,12 @@ def _pose_residual(problem: Problem, q, pelvis_pos, pelvis_rot, swing_pos):
     foot = bodies[sole.body]
     pos = kin.point_state(foot, sole.offset)[0]
     rot = sp.matmul(foot.rot, sp.mconst(sole.rot))
-    res = (sp.vsub(pel.pos, pelvis_pos) + _rot_error(pel.rot, pelvis_rot)
-           + sp.vsub(pos, swing_pos) + _rot_error(rot, sp.IDENTITY))
+    res = (
+        sp.vsub(pel.pos, pelvis_pos)
+        + _rot_error(pel.rot, pelvis_rot)
+        + sp.vsub(pos, swing_pos)
+        + _rot_error(rot, sp.IDENTITY)
+    )
     return jnp.stack([jnp.broadcast_to(r, q.shape[:-1]) for r in res], -1)
 
 
@@ -157,7 +161,9 @@ def start_configurations(problem: Problem, key, n, dtype=jnp.float32):
 
 def line_guess(problem: Problem, q0):
     """Full control points (S, 12, Np): rest at q0, straight line to mirror(q0), rest there."""
-    qf = q0[..., problem.robot.mirror_index] * jnp.asarray(problem.robot.mirror_sign, q0.dtype)[None]
+    qf = (
+        q0[..., problem.robot.mirror_index] * jnp.asarray(problem.robot.mirror_sign, q0.dtype)[None]
+    )
     n = problem.n_ctrl
     s = np.clip((np.arange(n) - 2) / (n - 5), 0.0, 1.0)  # 0 for B_0..B_2, 1 for the last three
     s = jnp.asarray(s, q0.dtype)
@@ -189,11 +195,19 @@ def arc_guess(problem: Problem, q0, pelvis_pos, pelvis_rpy, height=None):
     t = np.linspace(0.0, c.step_time, ARC_SAMPLES)
     s = t / c.step_time
     blend = 3 * s**2 - 2 * s**3
-    swing = np.stack([-c.stride + 2 * c.stride * blend, np.full_like(s, -c.width),
-                      h * np.sin(np.pi * s) ** 2 * (s > 0) * (s < 1)], -1)
+    swing = np.stack(
+        [
+            -c.stride + 2 * c.stride * blend,
+            np.full_like(s, -c.width),
+            h * np.sin(np.pi * s) ** 2 * (s > 0) * (s < 1),
+        ],
+        -1,
+    )
     qf = q0[:, robot.mirror_index] * jnp.asarray(robot.mirror_sign, dtype)[None]
     z = jnp.zeros_like(qf)
-    end = kin.walk_tree(robot, STANCE, kin.unstack(qf), kin.unstack(z), kin.unstack(z))[0][robot.root_body]
+    end = kin.walk_tree(robot, STANCE, kin.unstack(qf), kin.unstack(z), kin.unstack(z))[0][
+        robot.root_body
+    ]
     end_pos = sp.stack(end.pos)
     end_rpy = _rpy_of(end.rot)
     blend_j = jnp.asarray(blend, dtype)[:, None, None]

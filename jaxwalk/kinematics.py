@@ -63,7 +63,9 @@ def _compose_const(a: Const, b: Const) -> Const:
 
 
 def _segments(model: mujoco.MjModel, body: int, leg_of_joint: dict, qpos0: np.ndarray) -> list:
-    segs = [Const(sp.vconst(model.body_pos[body]), sp.mconst(sp.quat_to_mat(model.body_quat[body])))]
+    segs = [
+        Const(sp.vconst(model.body_pos[body]), sp.mconst(sp.quat_to_mat(model.body_quat[body])))
+    ]
     for j in np.flatnonzero(model.jnt_bodyid == body):
         jt = model.jnt_type[j]
         anchor, axis = model.jnt_pos[j], model.jnt_axis[j] / np.linalg.norm(model.jnt_axis[j])
@@ -78,7 +80,7 @@ def _segments(model: mujoco.MjModel, body: int, leg_of_joint: dict, qpos0: np.nd
             th = qpos0[adr]
             r = np.array(sp.axis_rotation(axis, np.cos(th), np.sin(th)))
         elif jt == mujoco.mjtJoint.mjJNT_BALL:
-            r = sp.quat_to_mat(qpos0[adr:adr + 4])
+            r = sp.quat_to_mat(qpos0[adr : adr + 4])
         else:  # slide
             segs.append(Const(sp.vconst(axis * qpos0[adr]), sp.IDENTITY))
             continue
@@ -92,7 +94,7 @@ def _segments(model: mujoco.MjModel, body: int, leg_of_joint: dict, qpos0: np.nd
     return merged
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def plan(robot: Robot, stance: str) -> Plan:
     """The tree walk for `stance` ("left" or "right") of `robot`."""
     if stance not in ("left", "right"):
@@ -118,8 +120,16 @@ def plan(robot: Robot, stance: str) -> Plan:
     r_foot = pt.rot.T
     foot_pose = (sp.vconst(-r_foot @ pt.offset), sp.mconst(r_foot))
     hinge_body = {s.k: b for b in moving for s in segments[b] if isinstance(s, Hinge)}
-    return Plan(stance, segments, tuple(path), tuple(forward), foot_pose, tree_parent,
-                hinge_body, tuple(path) + tuple(forward))
+    return Plan(
+        stance,
+        segments,
+        tuple(path),
+        tuple(forward),
+        foot_pose,
+        tree_parent,
+        hinge_body,
+        tuple(path) + tuple(forward),
+    )
 
 
 def _below(m, b, root) -> bool:
@@ -298,7 +308,7 @@ def com_of(robot: Robot, bodies):
 
 
 def stance_kinematics(robot: Robot, q, qd, qdd, stance: str = "left") -> StanceKinematics:
-    """Whole-model qpos, qvel, qacc and the COM for leg states (..., 12), stance sole at the origin."""
+    """Whole-model qpos, qvel, qacc and COM for leg states (..., 12), stance sole at the origin."""
     qs = [unstack(x) for x in (q, qd, qdd)]
     bodies, _ = walk_tree(robot, stance, *qs)
     qpos, qvel, qacc = whole_model_state(robot, bodies, *qs)

@@ -97,10 +97,17 @@ def make_problem(robot: Robot, case: CaseConfig) -> Problem:
     via_t = np.linspace(0.0, tf, case.n_via)
     dense_t = np.linspace(0.0, tf, case.solver.cost_samples)
     return Problem(
-        robot=robot, case=case, via_t=via_t, via_basis=spline.basis(case.n_ctrl, via_t, tf),
-        dense_t=dense_t, dense_basis=spline.basis(case.n_ctrl, dense_t, tf), angle_limit=angle,
-        speed_limit=robot.speed_limit * c.speed_scale, torque_limit=robot.torque_limit * c.torque_scale,
-        start=np.array([-case.stride, -case.width, 0.0]), end=np.array([case.stride, -case.width, 0.0]),
+        robot=robot,
+        case=case,
+        via_t=via_t,
+        via_basis=spline.basis(case.n_ctrl, via_t, tf),
+        dense_t=dense_t,
+        dense_basis=spline.basis(case.n_ctrl, dense_t, tf),
+        angle_limit=angle,
+        speed_limit=robot.speed_limit * c.speed_scale,
+        torque_limit=robot.torque_limit * c.torque_scale,
+        start=np.array([-case.stride, -case.width, 0.0]),
+        end=np.array([case.stride, -case.width, 0.0]),
     )
 
 
@@ -142,9 +149,18 @@ def evaluate(problem: Problem, ctrl, basis) -> StepEval:
         return jnp.sqrt(sp.dot(d, d))
 
     return StepEval(
-        q=q, qd=qd, tau=sp.stack(tau), force=force, moment=moment, swing_pos=pos, swing_rot=rot,
-        swing_vel=vel, swing_omega=foot.omega, corners=corners,
-        knee_distance=dist("left_knee", "right_knee"), ankle_distance=dist("left_ankle", "right_ankle"),
+        q=q,
+        qd=qd,
+        tau=sp.stack(tau),
+        force=force,
+        moment=moment,
+        swing_pos=pos,
+        swing_rot=rot,
+        swing_vel=vel,
+        swing_omega=foot.omega,
+        corners=corners,
+        knee_distance=dist("left_knee", "right_knee"),
+        ankle_distance=dist("left_ankle", "right_ankle"),
         com=kin.com_of(robot, bodies),
     )
 
@@ -165,8 +181,11 @@ def virtual_floor(problem: Problem, x, y):
 
 
 def _orientation_error(rot):
-    return (0.5 * sp.sub(rot[2][1], rot[1][2]), 0.5 * sp.sub(rot[0][2], rot[2][0]),
-            0.5 * sp.sub(rot[1][0], rot[0][1]))
+    return (
+        0.5 * sp.sub(rot[2][1], rot[1][2]),
+        0.5 * sp.sub(rot[0][2], rot[2][0]),
+        0.5 * sp.sub(rot[1][0], rot[0][1]),
+    )
 
 
 def groups(problem: Problem, ev: StepEval, tighten: dict | None = None) -> dict:
@@ -188,7 +207,8 @@ def groups(problem: Problem, ev: StepEval, tighten: dict | None = None) -> dict:
 
     ends = [(0, problem.start), (-1, problem.end)]
     out["swing_position"] = jnp.concatenate(
-        [at(sp.vsub(ev.swing_pos, sp.vconst(p)), k) for k, p in ends], -1)
+        [at(sp.vsub(ev.swing_pos, sp.vconst(p)), k) for k, p in ends], -1
+    )
     err = _orientation_error(ev.swing_rot)
     out["swing_orientation"] = jnp.concatenate([at(err, k) for k, _ in ends], -1)
     out["swing_velocity"] = jnp.concatenate([at(ev.swing_vel, k) for k, _ in ends], -1)
@@ -198,29 +218,41 @@ def groups(problem: Problem, ev: StepEval, tighten: dict | None = None) -> dict:
         return jnp.asarray(a, ev.q.dtype).reshape((1,) * (ev.q.ndim - 1) + (-1,))
 
     lo, hi = (row(a) for a in problem.angle_limit.T)
-    out["joint_angle"] = jnp.concatenate([ev.q - hi, lo - ev.q], -1).reshape(ev.q.shape[:-2] + (-1,))
+    out["joint_angle"] = jnp.concatenate([ev.q - hi, lo - ev.q], -1).reshape(
+        ev.q.shape[:-2] + (-1,)
+    )
     vmax = row(problem.speed_limit)
-    out["joint_speed"] = jnp.concatenate([ev.qd - vmax, -vmax - ev.qd], -1).reshape(ev.q.shape[:-2] + (-1,))
+    out["joint_speed"] = jnp.concatenate([ev.qd - vmax, -vmax - ev.qd], -1).reshape(
+        ev.q.shape[:-2] + (-1,)
+    )
     tlo, thi = (row(a) for a in problem.torque_limit.T)
     tt = t.get("joint_torque", 0.0)
     out["joint_torque"] = jnp.concatenate([ev.tau - thi + tt, tlo - ev.tau + tt], -1).reshape(
-        ev.q.shape[:-2] + (-1,))
-    out["self_collision"] = jnp.concatenate([c.knee_distance - ev.knee_distance,
-                                             c.ankle_distance - ev.ankle_distance], -1)
+        ev.q.shape[:-2] + (-1,)
+    )
+    out["self_collision"] = jnp.concatenate(
+        [c.knee_distance - ev.knee_distance, c.ankle_distance - ev.ankle_distance], -1
+    )
     floor = [virtual_floor(problem, p[0], p[1]) - p[2] for p in ev.corners]
     out["floor"] = jnp.concatenate(floor, -1)
     fx, fy, fz = ev.force
     tz = ev.moment[2]
     shear = jnp.sqrt(fx * fx + fy * fy + 1e-6)
     ft = t.get("friction", 0.0)
-    out["friction"] = jnp.concatenate([shear + tz / c.torsion_radius - c.friction * fz + ft,
-                                       shear - tz / c.torsion_radius - c.friction * fz + ft], -1)
+    out["friction"] = jnp.concatenate(
+        [
+            shear + tz / c.torsion_radius - c.friction * fz + ft,
+            shear - tz / c.torsion_radius - c.friction * fz + ft,
+        ],
+        -1,
+    )
     rear, front, hw = rob.sole_rect
     mz = c.zmp_margin
     fzs = jnp.maximum(fz, 1.0)  # the friction cone keeps F_z > 0; guard the division
     zx, zy = -ev.moment[1] / fzs, ev.moment[0] / fzs
-    out["zmp"] = jnp.concatenate([zx - (front - mz), (-rear + mz) - zx, zy - (hw - mz),
-                                  -(hw - mz) - zy], -1)
+    out["zmp"] = jnp.concatenate(
+        [zx - (front - mz), (-rear + mz) - zx, zy - (hw - mz), -(hw - mz) - zy], -1
+    )
     return out
 
 
@@ -267,12 +299,16 @@ def violations(problem: Problem, ctrl, basis=None) -> dict:
     """Largest violation of every group in its own unit (>= 0), at the via points by default."""
     ev = evaluate(problem, ctrl, problem.via_basis if basis is None else basis)
     g = groups(problem, ev)
-    return {n: (jnp.max(jnp.abs(v), -1) if GROUPS[n][0] == "eq" else jnp.maximum(jnp.max(v, -1), 0.0))
-            for n, v in g.items()}
+    return {
+        n: (jnp.max(jnp.abs(v), -1) if GROUPS[n][0] == "eq" else jnp.maximum(jnp.max(v, -1), 0.0))
+        for n, v in g.items()
+    }
 
 
 def margins(problem: Problem, ctrl) -> dict:
     """Smallest margin (distance to the bound, own unit; < 0 is a violation) of every group."""
     ev = evaluate(problem, ctrl, problem.via_basis)
-    return {n: (-jnp.max(jnp.abs(v), -1) if GROUPS[n][0] == "eq" else -jnp.max(v, -1))
-            for n, v in groups(problem, ev).items()}
+    return {
+        n: (-jnp.max(jnp.abs(v), -1) if GROUPS[n][0] == "eq" else -jnp.max(v, -1))
+        for n, v in groups(problem, ev).items()
+    }

@@ -549,8 +549,11 @@ def summary_markdown(run: Mapping[str, Any], solutions: Mapping[str, np.ndarray]
             ],
             "lrrrl",
         )
-        lines += ["'between via points': the largest violation on the dense grid of the exact cost "
-                  "(the constraints are enforced at the via points only, eq. 16).", ""]
+        lines += [
+            "'between via points': the largest violation on the dense grid of the exact cost "
+            "(the constraints are enforced at the via points only, eq. 16).",
+            "",
+        ]
 
     check = _get(summary, "verification")
     if check:
@@ -559,11 +562,19 @@ def summary_markdown(run: Mapping[str, Any], solutions: Mapping[str, np.ndarray]
             ("check", "value"),
             [
                 ("samples", check.get("samples")),
-                ("qfrc_inverse = [0; tau] + J^T W, max relative error",
-                 _fmt(check.get("consistency_rule_max_rel"), "{:.1e}")),
-                ("stance site offset from the origin", _fmt(check.get("stance_site_max_offset_m"), "{:.1e} m")),
+                (
+                    "qfrc_inverse = [0; tau] + J^T W, max relative error",
+                    _fmt(check.get("consistency_rule_max_rel"), "{:.1e}"),
+                ),
+                (
+                    "stance site offset from the origin",
+                    _fmt(check.get("stance_site_max_offset_m"), "{:.1e} m"),
+                ),
                 ("stance site velocity", _fmt(check.get("stance_site_max_velocity"), "{:.1e}")),
-                ("cost from mj_inverse torques", _fmt(check.get("cost_from_mj_inverse"), "{:.4f} J")),
+                (
+                    "cost from mj_inverse torques",
+                    _fmt(check.get("cost_from_mj_inverse"), "{:.4f} J"),
+                ),
                 ("cost saved", _fmt(check.get("cost_saved"), "{:.4f} J")),
                 ("relative difference", _fmt(check.get("cost_rel_diff"), "{:.1e}")),
             ],
@@ -695,13 +706,33 @@ def sweep_markdown(cases: Sequence[Path]) -> str:
         run = io.read_json(case_dir / "run.json")
         c, sm, tm = run.get("config", {}), run.get("summary", {}), run.get("timing", {})
         n = c.get("n_starts")
-        rows.append([f"[{case_dir.name}]({case_dir.name}/summary.md)", c.get("init"),
-                     _fmt(c.get("stride"), "{:.3f}"), _fmt(c.get("step_time"), "{:.2f}"),
-                     c.get("n_ctrl"), n, sm.get("n_converged"), _rate(sm.get("n_converged"), n),
-                     _fmt(sm.get("best_cost"), "{:.2f}") or "-",
-                     _fmt(sm.get("cost_of_transport"), "{:.3f}") or "-",
-                     _fmt(tm.get("wall_s"), "{:.0f}")])
-    header = ["case", "init", "stride (m)", "step (s)", "Np", "starts", "converged", "rate",
-              "best (J/step)", "CoT", "wall (s)"]
+        rows.append(
+            [
+                f"[{case_dir.name}]({case_dir.name}/summary.md)",
+                c.get("init"),
+                _fmt(c.get("stride"), "{:.3f}"),
+                _fmt(c.get("step_time"), "{:.2f}"),
+                c.get("n_ctrl"),
+                n,
+                sm.get("n_converged"),
+                _rate(sm.get("n_converged"), n),
+                _fmt(sm.get("best_cost"), "{:.2f}") or "-",
+                _fmt(sm.get("cost_of_transport"), "{:.3f}") or "-",
+                _fmt(tm.get("wall_s"), "{:.0f}"),
+            ]
+        )
+    header = [
+        "case",
+        "init",
+        "stride (m)",
+        "step (s)",
+        "Np",
+        "starts",
+        "converged",
+        "rate",
+        "best (J/step)",
+        "CoT",
+        "wall (s)",
+    ]
     lines = ["# Sweep summary", ""] + _table(header, rows, "llrrrrrrrrr") + [""]
     return "\n".join(lines)

@@ -83,8 +83,12 @@ class Robot:
         rear, front, hw = self.sole_rect
         xs, ys = (-rear, front), (-hw, hw)
         corners = [(x, y, 0.0) for x in xs for y in ys]
-        mids = [(-rear, 0.0, 0.0), (front, 0.0, 0.0), ((front - rear) / 2, -hw, 0.0),
-                ((front - rear) / 2, hw, 0.0)]
+        mids = [
+            (-rear, 0.0, 0.0),
+            (front, 0.0, 0.0),
+            ((front - rear) / 2, -hw, 0.0),
+            ((front - rear) / 2, hw, 0.0),
+        ]
         return np.array(corners + mids)
 
     def mirror(self, q: np.ndarray) -> np.ndarray:
@@ -92,14 +96,19 @@ class Robot:
         return np.asarray(q)[..., self.mirror_index] * self.mirror_sign
 
     def describe(self) -> str:
-        lines = [f"robot {self.name}: {self.mjcf_path}", f"  mass {self.mass:.2f} kg, "
-                 f"nq {self.mj_model.nq}, nv {self.mj_model.nv}, bodies {self.mj_model.nbody}"]
+        lines = [
+            f"robot {self.name}: {self.mjcf_path}",
+            f"  mass {self.mass:.2f} kg, "
+            f"nq {self.mj_model.nq}, nv {self.mj_model.nv}, bodies {self.mj_model.nbody}",
+        ]
         for k, n in enumerate(self.leg_joints):
             lo, hi = self.angle_limit[k]
             tl = self.torque_limit[k]
-            lines.append(f"  {n:18s} range [{lo:+.2f}, {hi:+.2f}] rad  speed {self.speed_limit[k]:.2f}"
-                         f" rad/s  torque [{tl[0]:+.0f}, {tl[1]:+.0f}] N m  mirror "
-                         f"{'-' if self.mirror_sign[k] < 0 else '+'}{self.leg_joints[self.mirror_index[k]]}")
+            lines.append(
+                f"  {n:18s} range [{lo:+.2f}, {hi:+.2f}] rad  speed {self.speed_limit[k]:.2f}"
+                f" rad/s  torque [{tl[0]:+.0f}, {tl[1]:+.0f}] N m  mirror "
+                f"{'-' if self.mirror_sign[k] < 0 else '+'}{self.leg_joints[self.mirror_index[k]]}"
+            )
         return "\n".join(lines)
 
 
@@ -117,7 +126,9 @@ def _resolve(name_or_path) -> Path:
 
 def _point(model, spec, where: str, file: Path) -> Point:
     if not isinstance(spec, dict) or not ({"site"} <= spec.keys() or {"body"} <= spec.keys()):
-        raise RobotError(f"{file}: {where} must be {{site = NAME}} or {{body = NAME, offset = [x, y, z]}}")
+        raise RobotError(
+            f"{file}: {where} must be {{site = NAME}} or {{body = NAME, offset = [x, y, z]}}"
+        )
     if "site" in spec:
         sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, spec["site"])
         if sid < 0:
@@ -210,7 +221,9 @@ def load_robot(name_or_path="biped12") -> Robot:
     flip = _get(legs, "mirror_flip", file, "legs.", list)
     speed = _get(legs, "speed_limit", file, "legs.", list)
     if len(flip) != 6 or len(speed) != 6:
-        raise RobotError(f"{file}: legs.mirror_flip and legs.speed_limit need 6 entries (one per leg position)")
+        raise RobotError(
+            f"{file}: legs.mirror_flip and legs.speed_limit need 6 entries (one per leg position)"
+        )
     if any(float(s) <= 0 for s in speed):
         raise RobotError(f"{file}: legs.speed_limit must be positive")
 
@@ -244,21 +257,29 @@ def load_robot(name_or_path="biped12") -> Robot:
             (torque if key == "torque" else angle)[names.index(jn)] = lim
     for k, n in enumerate(names):
         if not np.isfinite(torque[k]).all():
-            raise RobotError(f"{file}: joint '{n}' has no torque limit (MJCF actuatorfrcrange, "
-                             "an actuator forcerange or limits.torque)")
+            raise RobotError(
+                f"{file}: joint '{n}' has no torque limit (MJCF actuatorfrcrange, "
+                "an actuator forcerange or limits.torque)"
+            )
         if not np.isfinite(angle[k]).all():
             raise RobotError(f"{file}: joint '{n}' has no angle range (MJCF range or limits.range)")
 
     sole_t = _get(spec, "sole", file, "", dict)
     _check_keys(sole_t, _SOLE_KEYS, file, "sole.")
     sole = {s: _point(model, _get(sole_t, s, file, "sole."), f"sole.{s}", file) for s in SIDES}
-    rect = tuple(float(_get(sole_t, k, file, "sole.", (int, float))) for k in ("rear", "front", "half_width"))
+    rect = tuple(
+        float(_get(sole_t, k, file, "sole.", (int, float))) for k in ("rear", "front", "half_width")
+    )
     if min(rect) < 0 or rect[2] == 0 or rect[0] + rect[1] <= 0:
-        raise RobotError(f"{file}: sole.rear, sole.front, sole.half_width must describe a rectangle")
+        raise RobotError(
+            f"{file}: sole.rear, sole.front, sole.half_width must describe a rectangle"
+        )
     coll_t = _get(spec, "collision", file, "", dict)
     _check_keys(coll_t, _COLLISION_KEYS, file, "collision.")
-    collision = {k: _point(model, _get(coll_t, k, file, "collision."), f"collision.{k}", file)
-                 for k in sorted(_COLLISION_KEYS)}
+    collision = {
+        k: _point(model, _get(coll_t, k, file, "collision."), f"collision.{k}", file)
+        for k in sorted(_COLLISION_KEYS)
+    }
 
     # Every other joint is locked at its nominal angle (spec value or the MJCF qpos0).
     locked = spec.get("locked", {})
@@ -271,15 +292,17 @@ def load_robot(name_or_path="biped12") -> Robot:
             raise RobotError(f"{file}: joint '{jn}' is a leg joint and cannot be locked")
         adr = model.jnt_qposadr[j]
         vals = np.atleast_1d(np.asarray(val, dtype=float))
-        qpos0[adr:adr + len(vals)] = vals
+        qpos0[adr : adr + len(vals)] = vals
 
     # Each leg must be one chain from the pelvis down to its sole.
     for i, s in enumerate(SIDES):
-        chain = [int(model.jnt_bodyid[j]) for j in jids[6 * i:6 * i + 6]] + [sole[s].body]
+        chain = [int(model.jnt_bodyid[j]) for j in jids[6 * i : 6 * i + 6]] + [sole[s].body]
         for a, b in zip(chain, chain[1:]):
             if a != b and a not in _ancestors(model, b):
-                raise RobotError(f"{file}: legs.{s} and sole.{s} must follow one chain hip to foot "
-                                 f"(body '{model.body(b).name}' is not below '{model.body(a).name}')")
+                raise RobotError(
+                    f"{file}: legs.{s} and sole.{s} must follow one chain hip to foot "
+                    f"(body '{model.body(b).name}' is not below '{model.body(a).name}')"
+                )
         if root not in _ancestors(model, chain[0]) and chain[0] != root:
             raise RobotError(f"{file}: legs.{s} is not attached to the free-joint body")
     with contextlib.redirect_stdout(io.StringIO()):  # MJX prints that its optional Warp
@@ -287,12 +310,24 @@ def load_robot(name_or_path="biped12") -> Robot:
 
     return Robot(
         name=file.parent.name if file.name == "robot.toml" else file.stem,
-        spec_path=file, mjcf_path=mjcf, mj_model=model, mjx_model=mjx.put_model(model),
-        leg_joints=tuple(names), leg_qpos=leg_qpos, leg_dofs=leg_dofs,
-        mirror_index=mirror_index, mirror_sign=mirror_sign, angle_limit=angle,
-        speed_limit=np.tile(np.asarray(speed, dtype=float), 2), torque_limit=torque,
-        sole=sole, sole_rect=rect, collision=collision, locked_qpos=qpos0,
-        mass=float(model.body_subtreemass[root]), root_body=root,
+        spec_path=file,
+        mjcf_path=mjcf,
+        mj_model=model,
+        mjx_model=mjx.put_model(model),
+        leg_joints=tuple(names),
+        leg_qpos=leg_qpos,
+        leg_dofs=leg_dofs,
+        mirror_index=mirror_index,
+        mirror_sign=mirror_sign,
+        angle_limit=angle,
+        speed_limit=np.tile(np.asarray(speed, dtype=float), 2),
+        torque_limit=torque,
+        sole=sole,
+        sole_rect=rect,
+        collision=collision,
+        locked_qpos=qpos0,
+        mass=float(model.body_subtreemass[root]),
+        root_body=root,
     )
 
 

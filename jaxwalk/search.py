@@ -23,7 +23,7 @@ from jaxwalk import guess, io
 from jaxwalk import problem as P
 from jaxwalk import solver as S
 from jaxwalk.config import CaseConfig, ConfigError, check_against_robot
-from jaxwalk.robot import load_robot
+from jaxwalk.robot import RobotError, load_robot
 from jaxwalk.verify import verify_best
 
 STAT_TOL = 1e-2  # scaled KKT stationarity, see kkt_stationarity
@@ -34,19 +34,29 @@ def settings_of(case: CaseConfig) -> S.ALSettings:
     # (float32), penalty 10 -> 300 (x1.5) with 60 x 20 iterations made every start feasible to
     # 1e-3, while 100 -> 1e5 (x2) with 20 x 50 left violations up to 7e-3 (ill-conditioned inner
     # problems). The solver's own unscaled test is not used (see kkt_stationarity).
-    return S.ALSettings(max_outer=case.solver.max_outer, max_inner=case.solver.max_inner,
-                        feas_tol=P.FEAS_TOL, stat_tol=STAT_TOL, penalty_init=10.0,
-                        penalty_growth=1.5, penalty_max=300.0)
+    return S.ALSettings(
+        max_outer=case.solver.max_outer,
+        max_inner=case.solver.max_inner,
+        feas_tol=P.FEAS_TOL,
+        stat_tol=STAT_TOL,
+        penalty_init=10.0,
+        penalty_growth=1.5,
+        penalty_max=300.0,
+    )
 
 
 def prepare(case: CaseConfig, path=None) -> P.Problem:
     """Load the robot, reject what it cannot walk (naming the key), build the problem."""
     robot = load_robot(case.robot)
     knee = [robot.angle_limit[k] for k, n in enumerate(robot.leg_joints) if "knee" in n]
-    check_against_robot(case, leg_reach=guess.leg_reach(robot),
-                        hip_half_width=guess._hip_half_width(robot),
-                        sole_half_width=robot.sole_rect[2],
-                        knee_limits=tuple(knee[0]) if knee else (-np.inf, np.inf), path=path)
+    check_against_robot(
+        case,
+        leg_reach=guess.leg_reach(robot),
+        hip_half_width=guess._hip_half_width(robot),
+        sole_half_width=robot.sole_rect[2],
+        knee_limits=tuple(knee[0]) if knee else (-np.inf, np.inf),
+        path=path,
+    )
     return P.make_problem(robot, case)
 
 
@@ -97,10 +107,12 @@ class Progress:
         frac = 1.0 if final else max(frac, float(np.mean(done)))
         bar = "#" * int(24 * frac) + "." * (24 - int(24 * frac))
         best_s = f"{best:.2f} J" if np.isfinite(best) else "-"
-        line = (f"  [{bar}] outer {int(np.median(outer))}/{self.max_outer} (max {int(outer.max())})"
-                f"  evals {int(evals.max())}  done {int(done.sum())}/{self.n}"
-                f"  feasible {int(feasible.sum())}  best feasible {best_s}"
-                f"  {time.perf_counter() - self.t0:.0f} s")
+        line = (
+            f"  [{bar}] outer {int(np.median(outer))}/{self.max_outer} (max {int(outer.max())})"
+            f"  evals {int(evals.max())}  done {int(done.sum())}/{self.n}"
+            f"  feasible {int(feasible.sum())}  best feasible {best_s}"
+            f"  {time.perf_counter() - self.t0:.0f} s"
+        )
         if self.tty:
             self.stream.write("\r" + line + ("\n" if final else ""))
         elif final or time.perf_counter() - getattr(self, "last", 0.0) > 30:
@@ -112,8 +124,11 @@ class Progress:
 @functools.partial(jax.jit, static_argnames=("problem",))
 def assess(problem, ctrl):
     """Exact cost (dense grid) and per-group violations (via points and dense grid), float64."""
-    return (P.exact_cost(problem, ctrl), P.violations(problem, ctrl),
-            P.violations(problem, ctrl, problem.dense_basis))
+    return (
+        P.exact_cost(problem, ctrl),
+        P.violations(problem, ctrl),
+        P.violations(problem, ctrl, problem.dense_basis),
+    )
 
 
 @functools.partial(jax.jit, static_argnames=("problem",))
@@ -134,8 +149,10 @@ def kkt_stationarity(problem, x, lam_eq, lam_in):
         return f, jnp.dot(lam_eq, ceq), jnp.dot(lam_in, cin)
 
     gf, ge, gi = (jax.grad(lambda x, k=k: parts(x)[k])(x) for k in range(3))
-    scale = jnp.maximum(1.0, jnp.maximum(jnp.max(jnp.abs(gf)),
-                                         jnp.maximum(jnp.max(jnp.abs(ge)), jnp.max(jnp.abs(gi)))))
+    scale = jnp.maximum(
+        1.0,
+        jnp.maximum(jnp.max(jnp.abs(gf)), jnp.maximum(jnp.max(jnp.abs(ge)), jnp.max(jnp.abs(gi)))),
+    )
     return jnp.max(jnp.abs(gf + ge + gi)) / scale
 
 
@@ -155,17 +172,27 @@ class SearchResult(NamedTuple):
     solve_s: float
 
 
-def global_search(problem: P.Problem, *, n_starts: int, seed: int, strategy: str,
-                  dtype: str = "float32", settings: S.ALSettings | None = None,
-                  log=print, progress: bool = True) -> SearchResult:
+def global_search(
+    problem: P.Problem,
+    *,
+    n_starts: int,
+    seed: int,
+    strategy: str,
+    dtype: str = "float32",
+    settings: S.ALSettings | None = None,
+    log=print,
+    progress: bool = True,
+) -> SearchResult:
     """Random starts -> guesses -> one vmapped augmented-Lagrangian solve -> float64 assessment."""
     settings = settings or settings_of(problem.case)
     key = jax.random.PRNGKey(seed)
     t0 = time.perf_counter()
     init_ctrl, n_ok = initial_guesses(problem, key, n_starts, strategy, dtype)
     x0 = problem.x_of(init_ctrl)
-    log(f"  {strategy} guesses: {n_starts} starts ({int(n_ok)} of {3 * n_starts} random pelvis "
-        f"poses solved the IK), {time.perf_counter() - t0:.1f} s")
+    log(
+        f"  {strategy} guesses: {n_starts} starts ({int(n_ok)} of {3 * n_starts} random pelvis "
+        f"poses solved the IK), {time.perf_counter() - t0:.1f} s"
+    )
     t1 = time.perf_counter()
     state = start_all(problem, x0, settings)
     until = jnp.asarray(0, jnp.int32)
@@ -184,8 +211,14 @@ def global_search(problem: P.Problem, *, n_starts: int, seed: int, strategy: str
             best = np.inf
             if feasible.any():
                 best = float(np.min(np.asarray(exact_costs(problem, state.x))[feasible]))
-            bar.update(np.asarray(state.n_outer), np.asarray(state.n_evals), done, feasible, best,
-                       final=bool(done.all()))
+            bar.update(
+                np.asarray(state.n_outer),
+                np.asarray(state.n_evals),
+                done,
+                feasible,
+                best,
+                final=bool(done.all()),
+            )
         if done.all():
             break
     res = S.al_result(state)
@@ -196,15 +229,31 @@ def global_search(problem: P.Problem, *, n_starts: int, seed: int, strategy: str
     dense = {k: np.asarray(v) for k, v in dense.items()}
     max_v = np.max(np.stack(list(viol.values())), 0)
     x64 = res.x.astype(jnp.float64)
-    stat = np.asarray(jax.vmap(lambda *a: kkt_stationarity(problem, *a))(
-        x64, res.lam_eq.astype(jnp.float64), res.lam_in.astype(jnp.float64)))
+    stat = np.asarray(
+        jax.vmap(lambda *a: kkt_stationarity(problem, *a))(
+            x64, res.lam_eq.astype(jnp.float64), res.lam_in.astype(jnp.float64)
+        )
+    )
     failed = np.asarray(res.failed) | ~np.isfinite(np.asarray(cost))
     # Converged: every group holds to `tol` in its own unit at the via points, the scaled KKT
     # stationarity passes, and the start did not fail.
     converged = ~failed & (max_v <= problem.case.solver.tol) & (stat <= STAT_TOL)
     cost = np.where(failed, np.nan, np.asarray(cost))
-    return SearchResult(np.asarray(ctrl), np.asarray(init_ctrl, np.float64), cost, viol, dense,
-                        max_v, converged, failed, stat, res, int(n_ok), compile_s, solve_s)
+    return SearchResult(
+        np.asarray(ctrl),
+        np.asarray(init_ctrl, np.float64),
+        cost,
+        viol,
+        dense,
+        max_v,
+        converged,
+        failed,
+        stat,
+        res,
+        int(n_ok),
+        compile_s,
+        solve_s,
+    )
 
 
 def best_trajectory(problem: P.Problem, ctrl) -> dict:
@@ -219,12 +268,25 @@ def best_trajectory(problem: P.Problem, ctrl) -> dict:
     corners = np.stack([np.stack([np.asarray(c) for c in p], -1) for p in ev.corners], 1)
     c = problem.case
     fx = np.linspace(-c.stride - 0.2, c.stride + 0.2, 801)
-    fz = np.asarray(P.virtual_floor(problem, jnp.asarray(fx), jnp.full_like(jnp.asarray(fx), -c.width)))
+    fz = np.asarray(
+        P.virtual_floor(problem, jnp.asarray(fx), jnp.full_like(jnp.asarray(fx), -c.width))
+    )
     return {
-        "t": problem.dense_t, "qpos": out.qpos, "qvel": out.qvel, "qacc": out.qacc, "tau": out.tau,
-        "wrench": out.wrench, "zmp": out.zmp, "com": out.com, "cost": P.energy(ev, problem.dense_t),
-        "swing_sole": np.stack([np.asarray(x) for x in ev.swing_pos], -1), "swing_corners": corners,
-        "floor_x": fx, "floor_z": fz, "leg_dofs": problem.robot.leg_dofs, "ctrl": ctrl,
+        "t": problem.dense_t,
+        "qpos": out.qpos,
+        "qvel": out.qvel,
+        "qacc": out.qacc,
+        "tau": out.tau,
+        "wrench": out.wrench,
+        "zmp": out.zmp,
+        "com": out.com,
+        "cost": P.energy(ev, problem.dense_t),
+        "swing_sole": np.stack([np.asarray(x) for x in ev.swing_pos], -1),
+        "swing_corners": corners,
+        "floor_x": fx,
+        "floor_z": fz,
+        "leg_dofs": problem.robot.leg_dofs,
+        "ctrl": ctrl,
     }
 
 
@@ -234,73 +296,132 @@ def _versions() -> dict:
     return {"jaxwalk": version("jaxwalk"), "jax": jax.__version__, "mujoco": mujoco.__version__}
 
 
-def run_case(case: CaseConfig, out: Path, *, config_path=None, log=print,
-             progress: bool = True) -> dict:
+def run_case(
+    case: CaseConfig, out: Path, *, config_path=None, log=print, progress: bool = True
+) -> dict:
     """One case: search, assess, re-check with MuJoCo C, write the case folder."""
     t_start = time.perf_counter()
     problem = prepare(case, config_path)
     robot = problem.robot
-    log(f"case {case.name}: {robot.name} ({robot.mass:.1f} kg), stride {case.stride} m, width "
+    log(
+        f"case {case.name}: {robot.name} ({robot.mass:.1f} kg), stride {case.stride} m, width "
         f"{case.width} m, step {case.step_time} s, Np {case.n_ctrl}, {case.n_via} via points, "
-        f"{case.n_starts} starts, init {case.init}, {case.solver.dtype}")
-    r = global_search(problem, n_starts=case.n_starts, seed=case.seed, strategy=case.init,
-                      dtype=case.solver.dtype, log=log, progress=progress)
+        f"{case.n_starts} starts, init {case.init}, {case.solver.dtype}"
+    )
+    r = global_search(
+        problem,
+        n_starts=case.n_starts,
+        seed=case.seed,
+        strategy=case.init,
+        dtype=case.solver.dtype,
+        log=log,
+        progress=progress,
+    )
     n_conv = int(r.converged.sum())
     best = int(np.nanargmin(np.where(r.converged, r.cost, np.nan))) if n_conv else -1
-    log(f"  solved in {r.solve_s:.1f} s: {n_conv}/{case.n_starts} converged, "
-        f"{int(r.failed.sum())} failed" + (f", best {r.cost[best]:.2f} J" if n_conv else ""))
+    log(
+        f"  solved in {r.solve_s:.1f} s: {n_conv}/{case.n_starts} converged, "
+        f"{int(r.failed.sum())} failed" + (f", best {r.cost[best]:.2f} J" if n_conv else "")
+    )
     folder = out / case.name
     folder.mkdir(parents=True, exist_ok=True)
     # The best start, or if none converged the least infeasible one (marked as not converged).
     pick = best if n_conv else int(np.nanargmin(np.where(r.failed, np.nan, r.max_violation)))
     traj = best_trajectory(problem, r.ctrl[pick])
-    check = verify_best(robot, traj)
-    log(f"  MuJoCo C re-check of the {'best' if n_conv else 'least infeasible'} start: "
+    check = verify_best(robot, traj, constraints=case.constraints)
+    log(
+        f"  MuJoCo C re-check of the {'best' if n_conv else 'least infeasible'} start: "
         f"rule {check['consistency_rule_max_rel']:.1e}, cost {check['cost_from_mj_inverse']:.3f} J "
-        f"vs {float(traj['cost']):.3f} J")
+        f"vs {float(traj['cost']):.3f} J"
+    )
     rest = {k: v for k, v in check.items() if not k.endswith("_c")}
-    io.write_npz(folder / "solutions.npz", ctrl=r.ctrl, cost=r.cost, max_violation=r.max_violation,
-                 converged=r.converged, iterations=np.asarray(r.solver.n_inner),
-                 init_ctrl=r.init_ctrl, init=np.array([case.init] * case.n_starts),
-                 failed=r.failed, fun_evals=np.asarray(r.solver.n_fun_evals),
-                 outer=np.asarray(r.solver.n_outer), stationarity=r.stationarity,
-                 solver_stationarity=np.asarray(r.solver.stationarity),
-                 **{f"violation_{k}": v for k, v in r.violation.items()})
+    io.write_npz(
+        folder / "solutions.npz",
+        ctrl=r.ctrl,
+        cost=r.cost,
+        max_violation=r.max_violation,
+        converged=r.converged,
+        iterations=np.asarray(r.solver.n_inner),
+        init_ctrl=r.init_ctrl,
+        init=np.array([case.init] * case.n_starts),
+        failed=r.failed,
+        fun_evals=np.asarray(r.solver.n_fun_evals),
+        outer=np.asarray(r.solver.n_outer),
+        stationarity=r.stationarity,
+        solver_stationarity=np.asarray(r.solver.stationarity),
+        **{f"violation_{k}": v for k, v in r.violation.items()},
+    )
     io.write_npz(folder / "best.npz", **traj)
-    margins = {g: {"max_violation": float(r.violation[g][pick]), "unit": P.GROUPS[g][1],
-                   "between_via_points": float(r.dense_violation[g][pick]),
-                   "min_margin": float(np.asarray(P.margins(problem, jnp.asarray(r.ctrl[pick]))[g]))}
-               for g in P.GROUPS}
+    margins = {
+        g: {
+            "max_violation": float(r.violation[g][pick]),
+            "unit": P.GROUPS[g][1],
+            "between_via_points": float(r.dense_violation[g][pick]),
+            "min_margin": float(np.asarray(P.margins(problem, jnp.asarray(r.ctrl[pick]))[g])),
+        }
+        for g in P.GROUPS
+    }
     conv = r.converged
     cost_c = r.cost[conv]
     summary = {
-        "n_converged": n_conv, "best_cost": float(r.cost[best]) if n_conv else None,
-        "best_index": best, "cost_of_transport": (float(r.cost[best]) / (robot.mass * 9.81 * case.stride)
-                                                  if n_conv else None),
+        "n_converged": n_conv,
+        "best_cost": float(r.cost[best]) if n_conv else None,
+        "best_index": best,
+        "cost_of_transport": (
+            float(r.cost[best]) / (robot.mass * 9.81 * case.stride) if n_conv else None
+        ),
         "versions": _versions(),
-        "convergence": {case.init: {"n_starts": case.n_starts, "n_converged": n_conv,
-                                    "rate": n_conv / case.n_starts,
-                                    "best_cost": float(r.cost[best]) if n_conv else None}},
-        "converged_cost": ({"min": float(cost_c.min()), "median": float(np.median(cost_c)),
-                            "max": float(cost_c.max())} if n_conv else None),
-        "n_failed": int(r.failed.sum()), "ik_solved": r.n_ik_ok, "constraint_margins": margins,
-        "trajectory_index": pick, "verification": rest,
+        "convergence": {
+            case.init: {
+                "n_starts": case.n_starts,
+                "n_converged": n_conv,
+                "rate": n_conv / case.n_starts,
+                "best_cost": float(r.cost[best]) if n_conv else None,
+            }
+        },
+        "converged_cost": (
+            {
+                "min": float(cost_c.min()),
+                "median": float(np.median(cost_c)),
+                "max": float(cost_c.max()),
+            }
+            if n_conv
+            else None
+        ),
+        "n_failed": int(r.failed.sum()),
+        "ik_solved": r.n_ik_ok,
+        "constraint_margins": margins,
+        "trajectory_index": pick,
+        "verification": rest,
     }
     wall = time.perf_counter() - t_start
     run = {
         "config": case.to_dict(),
-        "robot": {"mjcf": _rel(robot.mjcf_path), "stance_site": robot.sole["left"].name,
-                  "swing_site": robot.sole["right"].name, "leg_joints": list(robot.leg_joints),
-                  "mass": robot.mass, "speed_limit": robot.speed_limit.tolist(),
-                  "torque_limit": robot.torque_limit.tolist(), "angle_limit": robot.angle_limit.tolist(),
-                  "sole": dict(zip(("rear", "front", "half_width"), robot.sole_rect))},
-        "timing": {"wall_s": wall, "compile_s": r.compile_s, "solve_s": r.solve_s,
-                   "iterations": {"outer": int(np.asarray(r.solver.n_outer).sum()),
-                                  "inner": int(np.asarray(r.solver.n_inner).sum()),
-                                  "fun_evals_max": int(np.asarray(r.solver.n_fun_evals).max())},
-                   "per_start_s": wall / case.n_starts,
-                   "per_converged_s": wall / n_conv if n_conv else None,
-                   "device": str(jax.devices()[0]), "dtype": case.solver.dtype},
+        "robot": {
+            "mjcf": _rel(robot.mjcf_path),
+            "stance_site": robot.sole["left"].name,
+            "swing_site": robot.sole["right"].name,
+            "leg_joints": list(robot.leg_joints),
+            "mass": robot.mass,
+            "speed_limit": robot.speed_limit.tolist(),
+            "torque_limit": robot.torque_limit.tolist(),
+            "angle_limit": robot.angle_limit.tolist(),
+            "sole": dict(zip(("rear", "front", "half_width"), robot.sole_rect)),
+        },
+        "timing": {
+            "wall_s": wall,
+            "compile_s": r.compile_s,
+            "solve_s": r.solve_s,
+            "iterations": {
+                "outer": int(np.asarray(r.solver.n_outer).sum()),
+                "inner": int(np.asarray(r.solver.n_inner).sum()),
+                "fun_evals_max": int(np.asarray(r.solver.n_fun_evals).max()),
+            },
+            "per_start_s": wall / case.n_starts,
+            "per_converged_s": wall / n_conv if n_conv else None,
+            "device": str(jax.devices()[0]),
+            "dtype": case.solver.dtype,
+        },
         "summary": summary,
     }
     io.write_json(folder / "run.json", run)  # last: marks the case complete
@@ -327,7 +448,7 @@ def run_sweep(cases, out: Path, *, config_path=None) -> int:
             continue
         try:
             run_case(case, out, config_path=config_path)
-        except ConfigError as e:
+        except (ConfigError, RobotError) as e:
             print(f"jaxwalk sweep: {e}", file=sys.stderr)
             return 2
     return 0
@@ -340,16 +461,25 @@ def bench_search(config="sweeps/paper.toml", starts=None, out="results/bench/sea
     case = dataclasses.replace(case, name="bench")
     problem = prepare(case, config)
     t = time.perf_counter()
-    r = global_search(problem, n_starts=case.n_starts, seed=case.seed, strategy=case.init,
-                      dtype=case.solver.dtype)
+    r = global_search(
+        problem, n_starts=case.n_starts, seed=case.seed, strategy=case.init, dtype=case.solver.dtype
+    )
     wall = time.perf_counter() - t
     n = int(r.converged.sum())
-    res = {"config": case.to_dict(), "n_starts": case.n_starts, "n_converged": n,
-           "wall_s": wall, "compile_s": r.compile_s, "solve_s": r.solve_s,
-           "per_start_s": wall / case.n_starts, "per_converged_s": wall / n if n else None,
-           "fun_evals_max": int(np.asarray(r.solver.n_fun_evals).max()),
-           "device": str(jax.devices()[0]), "cores": len(__import__("os").sched_getaffinity(0)),
-           "paper_s_per_start": 1800.0}
+    res = {
+        "config": case.to_dict(),
+        "n_starts": case.n_starts,
+        "n_converged": n,
+        "wall_s": wall,
+        "compile_s": r.compile_s,
+        "solve_s": r.solve_s,
+        "per_start_s": wall / case.n_starts,
+        "per_converged_s": wall / n if n else None,
+        "fun_evals_max": int(np.asarray(r.solver.n_fun_evals).max()),
+        "device": str(jax.devices()[0]),
+        "cores": len(__import__("os").sched_getaffinity(0)),
+        "paper_s_per_start": 1800.0,
+    }
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     io.write_json(out, res)
     print(res)

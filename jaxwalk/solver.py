@@ -169,7 +169,8 @@ same start solved alone (one took about 800 evaluations).  The settings
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -378,8 +379,14 @@ def _all_finite(*arrays: jax.Array) -> jax.Array:
 def _check_settings(s: ALSettings) -> None:
     if s.inner not in _INNER_CHOICES:
         raise ValueError(f"ALSettings.inner must be one of {_INNER_CHOICES}, got {s.inner!r}")
-    ints = ("max_outer", "max_inner", "max_linesearch", "memory_size", "stall_iters",
-            "max_stuck_outer")
+    ints = (
+        "max_outer",
+        "max_inner",
+        "max_linesearch",
+        "memory_size",
+        "stall_iters",
+        "max_stuck_outer",
+    )
     if any(getattr(s, k) < 1 for k in ints):
         raise ValueError(f"{', '.join(ints)} must be >= 1")
     if not (s.penalty_init > 0 and s.penalty_growth >= 1 and s.penalty_max >= s.penalty_init):
@@ -519,8 +526,9 @@ def al_init(fun: FunType, x0: jax.Array, settings: ALSettings = ALSettings(), ar
     return _solve_flat(merit, x0, settings, m_eq, m_in, run=False)
 
 
-def al_resume(fun: FunType, state, until_evals, settings: ALSettings = ALSettings(),
-              args: Any = None):
+def al_resume(
+    fun: FunType, state, until_evals, settings: ALSettings = ALSettings(), args: Any = None
+):
     """Run the solve from `state` until it is done or has used `until_evals` evaluations."""
     merit, m_eq, m_in = _setup(fun, state.x, settings, args)
     return _solve_flat(merit, state.x, settings, m_eq, m_in, state=state, until=until_evals)
@@ -591,8 +599,17 @@ def _where(pred: jax.Array, a: Any, b: Any) -> Any:
     return jax.tree.map(lambda u, v: jnp.where(pred, u, v), a, b)
 
 
-def _solve_flat(merit, x0: jax.Array, s: ALSettings, m_eq: int, m_in: int, *, state=None,
-                until=None, run: bool = True) -> "_Flat":
+def _solve_flat(
+    merit,
+    x0: jax.Array,
+    s: ALSettings,
+    m_eq: int,
+    m_in: int,
+    *,
+    state=None,
+    until=None,
+    run: bool = True,
+) -> _Flat:
     """The flat solver's state after running (or, with run=False, before running).
 
     `state` resumes an earlier state; `until` stops the loop once a start has used that many
@@ -615,8 +632,11 @@ def _solve_flat(merit, x0: jax.Array, s: ALSettings, m_eq: int, m_in: int, *, st
     stall_tol = s.stall_tol if s.stall_tol > 0 else 10.0 * eps
     ls_ftol = s.ls_ftol if s.ls_ftol > 0 else 100.0 * eps
     st0 = lbfgs.init(x0)
-    max_evals = s.max_fun_evals if s.max_fun_evals > 0 else (
-        s.max_outer * (s.max_inner * (s.max_linesearch + 1) + 2))
+    max_evals = (
+        s.max_fun_evals
+        if s.max_fun_evals > 0
+        else (s.max_outer * (s.max_inner * (s.max_linesearch + 1) + 2))
+    )
 
     def reset_direction(x, g, gamma):
         """Empty L-BFGS memory at (x, g) and a scaled steepest-descent direction.
@@ -701,7 +721,8 @@ def _solve_flat(merit, x0: jax.Array, s: ALSettings, m_eq: int, m_in: int, *, st
         sy = jnp.dot(s_vec, y_vec)
         yy = jnp.dot(y_vec, y_vec)
         gamma_acc = jnp.where(
-            accept_ls & (sy > 0) & (yy > 0), sy / jnp.where(yy > 0, yy, 1.0), c.gamma)
+            accept_ls & (sy > 0) & (yy > 0), sy / jnp.where(yy > 0, yy, 1.0), c.gamma
+        )
         # the point that the rest of this step works with
         x_p = jnp.where(new_pt, xe, c.x)
         phi_p = jnp.where(new_pt, phi_e, c.phi)
@@ -737,9 +758,9 @@ def _solve_flat(merit, x0: jax.Array, s: ALSettings, m_eq: int, m_in: int, *, st
         phi_best = jnp.where(eval_at_x | (accept_ls & better_phi), phi_p, c.phi_best)
         gn_best = jnp.where(eval_at_x | (accept_ls & better_g), gn_p, c.gn_best)
         stall = accept_ls & (n_noprog >= s.stall_iters)
-        inner_done = (
-            new_pt & (small_g | (k_inner >= s.max_inner) | ~(slope0 < 0) | stall)) | (
-            stagnate & ~ls_dead)
+        inner_done = (new_pt & (small_g | (k_inner >= s.max_inner) | ~(slope0 < 0) | stall)) | (
+            stagnate & ~ls_dead
+        )
         o = _outer_update(s, f_p, ceq_p, cin_p, g_p, c.lam_eq, c.lam_in, c.mu, c.prev_kkt)
         n_outer = c.n_outer + jnp.where(inner_done, 1, 0).astype(itype)
         n_evals = c.n_evals + jnp.where(c.done, 0, 1).astype(itype)
@@ -861,7 +882,7 @@ def _solve_flat(merit, x0: jax.Array, s: ALSettings, m_eq: int, m_in: int, *, st
     return jax.lax.while_loop(cond, body, init)
 
 
-def _flat_result(c: "_Flat") -> ALResult:
+def _flat_result(c: _Flat) -> ALResult:
     return ALResult(
         x=c.x,
         f=c.f,
@@ -955,8 +976,8 @@ def _solve_nested(merit, x0: jax.Array, s: ALSettings, m_eq: int, m_in: int) -> 
             return x_new, st_new, k + 1, nev + nls, bad_new | stuck
 
         x, _, k, nev, bad = jax.lax.while_loop(
-            inner_cond, inner_body, (c.x, st, jnp.asarray(0, itype), jnp.asarray(1, itype),
-                                     ~ok0))
+            inner_cond, inner_body, (c.x, st, jnp.asarray(0, itype), jnp.asarray(1, itype), ~ok0)
+        )
         (phi1, (f1, ceq1, cin1)), g1 = vg(x, lam_eq, lam_in, mu)
         nev = nev + 1
         ok1 = _all_finite(phi1, g1, f1, ceq1, cin1)

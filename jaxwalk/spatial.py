@@ -10,10 +10,8 @@ nothing at run time.
 
 from __future__ import annotations
 
-
 import jax.numpy as jnp
 import numpy as np
-
 
 
 def is_const(a) -> bool:
@@ -171,8 +169,14 @@ def mat_to_quat(m):
     pivots = [tr, m[0][0], m[1][1], m[2][2]]
     # w-pivot
     r = jnp.sqrt(jnp.maximum(1 + tr, 1e-12))
-    cand.append((0.5 * r, (m[2][1] - m[1][2]) / (2 * r), (m[0][2] - m[2][0]) / (2 * r),
-                 (m[1][0] - m[0][1]) / (2 * r)))
+    cand.append(
+        (
+            0.5 * r,
+            (m[2][1] - m[1][2]) / (2 * r),
+            (m[0][2] - m[2][0]) / (2 * r),
+            (m[1][0] - m[0][1]) / (2 * r),
+        )
+    )
     for k in range(3):
         i, j = (k + 1) % 3, (k + 2) % 3
         r = jnp.sqrt(jnp.maximum(1 + m[k][k] - m[i][i] - m[j][j], 1e-12))

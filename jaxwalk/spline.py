@@ -28,8 +28,11 @@ def basis(n_ctrl: int, t, step_time: float) -> np.ndarray:
     t = np.atleast_1d(np.asarray(t, dtype=float))
     j, u = _segment(n_ctrl, t, step_time)
     h = (n_ctrl - 3) / step_time
-    w0 = np.stack([(1 - u) ** 3, 3 * u**3 - 6 * u**2 + 4, -3 * u**3 + 3 * u**2 + 3 * u + 1, u**3]) / 6
-    w1 = np.stack([-(1 - u) ** 2, 3 * u**2 - 4 * u, -3 * u**2 + 2 * u + 1, u**2]) / 2 * h
+    w0 = (
+        np.stack([(1 - u) ** 3, 3 * u**3 - 6 * u**2 + 4, -3 * u**3 + 3 * u**2 + 3 * u + 1, u**3])
+        / 6
+    )
+    w1 = np.stack([-((1 - u) ** 2), 3 * u**2 - 4 * u, -3 * u**2 + 2 * u + 1, u**2]) / 2 * h
     w2 = np.stack([1 - u, 3 * u - 2, 1 - 3 * u, u]) * h**2
     out = np.zeros((3, n_ctrl, len(t)))
     cols = np.arange(len(t))

@@ -18,7 +18,66 @@ def _trapz(y, t):
     return float(np.sum((y[1:] + y[:-1]) * np.diff(t)) / 2)
 
 
-def verify_best(robot: Robot, best: dict, *, stance: str = "left") -> dict:
+def constraint_check(
+    robot: Robot,
+    best: dict,
+    tau,
+    wrench,
+    *,
+    zmp_margin: float,
+    friction: float,
+    torsion_radius: float,
+    knee_distance: float,
+    ankle_distance: float,
+    swing: str = "right",
+) -> dict:
+    """Largest violation of the dynamic and kinematic limits, from MuJoCo C quantities alone.
+
+    On every sample of best.npz (a dense grid: the optimiser enforces them at the via points
+    only, so small excursions between via points are expected and reported as they are).
+    """
+    m = robot.mj_model
+    d = mujoco.MjData(m)
+    q = np.asarray(best["qpos"])[:, robot.leg_qpos]
+    qd = np.asarray(best["qvel"])[:, robot.leg_dofs]
+    lo, hi = robot.angle_limit.T
+    tlo, thi = robot.torque_limit.T
+    f, t = wrench[:, :3], wrench[:, 3:]
+    shear = np.hypot(f[:, 0], f[:, 1])
+    rear, front, hw = robot.sole_rect
+    zx, zy = -t[:, 1] / f[:, 2], t[:, 0] / f[:, 2]
+    zmp = np.max(
+        np.stack(
+            [zx - (front - zmp_margin), (-rear + zmp_margin) - zx, np.abs(zy) - (hw - zmp_margin)]
+        ),
+        0,
+    )
+    dist_k, dist_a = [], []
+    for i in range(len(q)):
+        d.qpos[:] = best["qpos"][i]
+        mujoco.mj_kinematics(m, d)
+
+        def point(name):
+            pt = robot.collision[name]
+            return d.xpos[pt.body] + d.xmat[pt.body].reshape(3, 3) @ pt.offset
+
+        dist_k.append(np.linalg.norm(point("left_knee") - point("right_knee")))
+        dist_a.append(np.linalg.norm(point("left_ankle") - point("right_ankle")))
+    return {
+        "joint_angle": float(max(np.max(q - hi), np.max(lo - q), 0.0)),
+        "joint_speed": float(max(np.max(np.abs(qd) - robot.speed_limit), 0.0)),
+        "joint_torque": float(max(np.max(tau - thi), np.max(tlo - tau), 0.0)),
+        "friction": float(
+            max(np.max(shear + np.abs(t[:, 2]) / torsion_radius - friction * f[:, 2]), 0.0)
+        ),
+        "zmp": float(max(np.max(zmp), 0.0)),
+        "self_collision": float(
+            max(knee_distance - min(dist_k), ankle_distance - min(dist_a), 0.0)
+        ),
+    }
+
+
+def verify_best(robot: Robot, best: dict, *, stance: str = "left", constraints=None) -> dict:
     """Recompute with mj_inverse / mj_jacSite / mj_kinematics. Returns a dict of checks."""
     m = mujoco.MjModel.from_xml_path(str(robot.mjcf_path))
     m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
@@ -39,7 +98,9 @@ def verify_best(robot: Robot, best: dict, *, stance: str = "left") -> dict:
         full = np.zeros(m.nv)
         full[robot.leg_dofs] = best["tau"][i]
         q = d.qfrc_inverse
-        rule = max(rule, np.abs(full + jac.T @ best["wrench"][i] - q).max() / max(np.abs(q).max(), 1e-9))
+        rule = max(
+            rule, np.abs(full + jac.T @ best["wrench"][i] - q).max() / max(np.abs(q).max(), 1e-9)
+        )
         pinned = max(pinned, np.abs(x).max())
         pinned_v = max(pinned_v, np.abs(jac @ d.qvel).max())
         # independent split: the 6 free-joint rows give W, the leg rows then give tau
@@ -49,7 +110,24 @@ def verify_best(robot: Robot, best: dict, *, stance: str = "left") -> dict:
     power = np.maximum(np.asarray(best["qvel"])[:, robot.leg_dofs] * tau_c, 0.0)
     cost_c = _trapz(power.sum(1), t)
     cost = float(best["cost"])
+    limits = {}
+    if constraints is not None:
+        c = constraints
+        limits = {
+            "c_violations": constraint_check(
+                robot,
+                best,
+                tau_c,
+                wrench_c,
+                zmp_margin=c.zmp_margin,
+                friction=c.friction,
+                torsion_radius=c.torsion_radius,
+                knee_distance=c.knee_distance,
+                ankle_distance=c.ankle_distance,
+            )
+        }
     return {
+        **limits,
         "samples": n,
         "consistency_rule_max_rel": float(rule),
         "stance_site_max_offset_m": float(pinned),

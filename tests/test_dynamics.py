@@ -109,8 +109,9 @@ def test_gradient_matches_central_differences(biped):
 def test_any_batch_shape_and_float32(biped):
     q, qd, qdd = random_states(biped, 6, seed=7)
     q64 = stance_dynamics_jit(biped, q, qd, qdd, "left")
-    shaped = stance_dynamics_jit(biped, q.reshape(2, 3, 12), qd.reshape(2, 3, 12),
-                                 qdd.reshape(2, 3, 12), "left")
+    shaped = stance_dynamics_jit(
+        biped, q.reshape(2, 3, 12), qd.reshape(2, 3, 12), qdd.reshape(2, 3, 12), "left"
+    )
     assert shaped.tau.shape == (2, 3, 12) and shaped.qpos.shape == (2, 3, 19)
     np.testing.assert_allclose(shaped.tau.reshape(6, 12), q64.tau, atol=1e-12)
     f32 = stance_dynamics_jit(biped, *(jnp.asarray(a, jnp.float32) for a in (q, qd, qdd)), "left")

@@ -19,7 +19,8 @@ def prob(biped):
 
 def test_ik_places_both_soles_on_their_footprints(prob):
     q0, pos, rpy, n_ok = jax.jit(lambda k: guess.start_configurations(prob, k, 6, jnp.float64))(
-        jax.random.PRNGKey(1))
+        jax.random.PRNGKey(1)
+    )
     assert int(n_ok) >= 6
     m = prob.robot.mj_model
     d = mujoco.MjData(m)
@@ -40,7 +41,9 @@ def test_arc_guess_clears_the_floor_better_than_the_line(prob):
     key = jax.random.PRNGKey(2)
     viol = {}
     for strategy in ("line", "arc"):
-        ctrl, _ = jax.jit(lambda k, s=strategy: guess.initial_guesses(prob, k, 6, s, jnp.float64))(key)
+        ctrl, _ = jax.jit(lambda k, s=strategy: guess.initial_guesses(prob, k, 6, s, jnp.float64))(
+            key
+        )
         assert ctrl.shape == (6, 12, prob.n_ctrl)
         viol[strategy] = np.asarray(jax.jit(lambda c: P.violations(prob, c))(ctrl)["floor"])
         # both guesses are periodic and start on the footprint

@@ -47,7 +47,11 @@ def test_virtual_floor_shape(prob):
     y = -c.width
     f = lambda x, yy=y: float(P.virtual_floor(prob, jnp.asarray(x), jnp.asarray(yy)))  # noqa: E731
     rear, front, _ = prob.robot.sole_rect
-    m, ramp, hc = c.constraints.footprint_margin, c.constraints.floor_ramp, c.constraints.floor_clearance
+    m, ramp, hc = (
+        c.constraints.footprint_margin,
+        c.constraints.floor_ramp,
+        c.constraints.floor_clearance,
+    )
     assert f(-c.stride) == 0 and f(c.stride) == 0  # on the footprints
     assert f(-c.stride + front + m - 1e-4) == 0  # inside the grown footprint
     assert f(0.0) == pytest.approx(hc)  # between them
@@ -72,7 +76,9 @@ def test_constraint_groups_have_the_right_sign_and_unit(prob):
     bad = ctrl.at[3].add(5.0)
     v = P.violations(prob, bad)
     assert float(v["joint_angle"]) == pytest.approx(
-        float(jnp.max(spline.evaluate(bad, prob.via_basis)[0][:, 3])) - prob.angle_limit[3, 1], rel=1e-9)
+        float(jnp.max(spline.evaluate(bad, prob.via_basis)[0][:, 3])) - prob.angle_limit[3, 1],
+        rel=1e-9,
+    )
     # the NLP scales groups and keeps its shapes
     f, ceq, cin = jax.jit(P.nlp(prob))(prob.x_of(ctrl))
     assert ceq.shape == (24,) and cin.ndim == 1 and np.isfinite(float(f))
@@ -80,6 +86,8 @@ def test_constraint_groups_have_the_right_sign_and_unit(prob):
 
 def test_knee_range_override(biped):
     case = CaseConfig(name="k", n_ctrl=8, n_via=6)
-    case = dataclasses.replace(case, constraints=dataclasses.replace(case.constraints, knee_range=(0.2, 1.5)))
+    case = dataclasses.replace(
+        case, constraints=dataclasses.replace(case.constraints, knee_range=(0.2, 1.5))
+    )
     prob = P.make_problem(biped, case)
     np.testing.assert_allclose(prob.angle_limit[[3, 9]], [[0.2, 1.5]] * 2)

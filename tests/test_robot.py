@@ -3,11 +3,10 @@
 import mujoco
 import numpy as np
 import pytest
+from test_dynamics import c_reference
 
 from jaxwalk.dynamics import stance_dynamics_jit
 from jaxwalk.robot import RobotError, load_robot
-
-from test_dynamics import c_reference
 
 
 def test_biped12_layout(biped):
@@ -35,15 +34,21 @@ def write_spec(tmp_path, text, mjcf=None):
     return p
 
 
-SPEC = (load_robot.__globals__["ASSETS"] / "biped12" / "robot.toml").read_text().replace(
-    'mjcf = "biped12.xml"', 'mjcf = "r.xml"')
+SPEC = (
+    (load_robot.__globals__["ASSETS"] / "biped12" / "robot.toml")
+    .read_text()
+    .replace('mjcf = "biped12.xml"', 'mjcf = "r.xml"')
+)
 
 
 @pytest.mark.parametrize(
     "edit, message",
     [
         (('"left_knee", "left_ankle_pitch"', '"left_kne", "left_ankle_pitch"'), "joint 'left_kne'"),
-        (('"left_knee", "left_ankle_pitch", ', '"left_ankle_pitch", '), "legs.left must name 6 joints"),
+        (
+            ('"left_knee", "left_ankle_pitch", ', '"left_ankle_pitch", '),
+            "legs.left must name 6 joints",
+        ),
         (('left = { site = "left_sole" }', 'left = { site = "left_heel" }'), "site 'left_heel'"),
         (("rear = 0.07\n", ""), "sole.rear"),
         (("[limits]", "[limits]\ntorque = { left_knee = [10, -10] }"), "limits.torque.left_knee"),
@@ -72,7 +77,8 @@ def test_missing_files(tmp_path):
 OTHER = """
 <mujoco>
   <compiler angle="radian"/>
-  <default><joint limited="true" range="-2 2" actuatorfrcrange="-300 300" armature="0.01" damping="0.5"/></default>
+  <default><joint limited="true" range="-2 2" actuatorfrcrange="-300 300" armature="0.01"
+                  damping="0.5"/></default>
   <worldbody>
     <body name="base" pos="0 0 1">
       <freejoint/>
@@ -133,7 +139,8 @@ shoulder = [0.9801, 0.0, 0.1987, 0.0]
 @pytest.mark.parametrize("stance", ["left", "right"])
 def test_a_robot_written_only_as_a_spec_loads_and_matches_mj_inverse(tmp_path, stance):
     xml = OTHER.replace("SIDE_L", LEG.replace("S_", "l_").replace("Y", "0.1")).replace(
-        "SIDE_R", LEG.replace("S_", "r_").replace("Y", "-0.1"))
+        "SIDE_R", LEG.replace("S_", "r_").replace("Y", "-0.1")
+    )
     robot = load_robot(write_spec(tmp_path, OTHER_SPEC, xml))
     assert robot.mass == pytest.approx(20 + 8 + 2 + 2 * 10.2)
     rng = np.random.default_rng(8)

@@ -11,8 +11,14 @@ from jaxwalk import io, search
 from jaxwalk.config import CaseConfig, ConfigError, Solver
 from jaxwalk.verify import verify_best
 
-SMALL = CaseConfig(name="small", n_ctrl=8, n_via=16, n_starts=4, seed=3,
-                   solver=Solver(max_outer=30, max_inner=20, cost_samples=201))
+SMALL = CaseConfig(
+    name="small",
+    n_ctrl=8,
+    n_via=16,
+    n_starts=4,
+    seed=3,
+    solver=Solver(max_outer=30, max_inner=20, cost_samples=201),
+)
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +36,9 @@ def test_small_search_reaches_feasible_stationary_solutions(small_run):
     assert np.all(sol["max_violation"][conv] <= 1e-3)
     assert np.all(sol["stationarity"][conv] <= search.STAT_TOL)
     assert np.all(np.isfinite(sol["cost"][conv]))
-    assert run["summary"]["best_cost"] == pytest.approx(np.nanmin(np.where(conv, sol["cost"], np.nan)))
+    assert run["summary"]["best_cost"] == pytest.approx(
+        np.nanmin(np.where(conv, sol["cost"], np.nan))
+    )
     # every group holds at the via points for the best start
     for g, m in run["summary"]["constraint_margins"].items():
         assert m["max_violation"] <= 1e-3, g
@@ -57,7 +65,17 @@ def test_files_follow_the_contract_and_a_rerun_skips(small_run, capsys):
     assert sol["ctrl"].shape == (4, 12, 8) and sol["ctrl"].dtype == np.float64
     assert sol["init_ctrl"].shape == (4, 12, 8)
     saved = json.loads((folder / "run.json").read_text())
-    for key in ("robot", "stride", "width", "step_time", "n_ctrl", "n_via", "n_starts", "seed", "init"):
+    for key in (
+        "robot",
+        "stride",
+        "width",
+        "step_time",
+        "n_ctrl",
+        "n_via",
+        "n_starts",
+        "seed",
+        "init",
+    ):
         assert key in saved["config"]
     assert saved["robot"]["leg_joints"][0] == "left_hip_yaw"
     for f in ("histogram.png", "knee_speed.png", "swing_foot.png", "com_zmp.png", "summary.md"):

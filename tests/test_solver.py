@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -167,25 +168,62 @@ def _problems() -> list[Problem]:
     pr, px, pf, plam_eq, plam_in = _make_projection()
     hs71_x = np.array([1.0, 4.7429994, 3.8211503, 1.3794082])
     return [
-        Problem("hs6", hs6, np.array([[-1.2, 1.0], [0.5, 0.5], [2.0, -1.0]]),
-                np.array([1.0, 1.0]), 0.0, np.array([0.0]), None),
-        Problem("hs7", hs7, np.array([[2.0, 2.0], [-1.0, 1.0], [0.5, 3.0]]),
-                np.array([0.0, np.sqrt(3.0)]), -np.sqrt(3.0),
-                np.array([1.0 / (2.0 * np.sqrt(3.0))]), None),
-        Problem("hs21", hs21, np.array([[-1.0, -1.0], [10.0, 5.0], [3.0, -2.0]]),
-                np.array([2.0, 0.0]), -99.96, None,
-                np.array([0.0, 0.04, 0.0, 0.0, 0.0])),
-        Problem("hs35", hs35, np.array([[0.5, 0.5, 0.5], [0.0, 0.0, 0.0], [2.0, 1.0, 1.0]]),
-                np.array([4.0 / 3.0, 7.0 / 9.0, 4.0 / 9.0]), 1.0 / 9.0, None,
-                np.array([2.0 / 9.0, 0.0, 0.0, 0.0])),
-        Problem("hs71", hs71, np.array([[1.0, 5.0, 5.0, 1.0], [2.0, 4.0, 4.0, 2.0],
-                                        [1.5, 4.5, 3.5, 1.5]]),
-                hs71_x, 17.0140173, None, None),
+        Problem(
+            "hs6",
+            hs6,
+            np.array([[-1.2, 1.0], [0.5, 0.5], [2.0, -1.0]]),
+            np.array([1.0, 1.0]),
+            0.0,
+            np.array([0.0]),
+            None,
+        ),
+        Problem(
+            "hs7",
+            hs7,
+            np.array([[2.0, 2.0], [-1.0, 1.0], [0.5, 3.0]]),
+            np.array([0.0, np.sqrt(3.0)]),
+            -np.sqrt(3.0),
+            np.array([1.0 / (2.0 * np.sqrt(3.0))]),
+            None,
+        ),
+        Problem(
+            "hs21",
+            hs21,
+            np.array([[-1.0, -1.0], [10.0, 5.0], [3.0, -2.0]]),
+            np.array([2.0, 0.0]),
+            -99.96,
+            None,
+            np.array([0.0, 0.04, 0.0, 0.0, 0.0]),
+        ),
+        Problem(
+            "hs35",
+            hs35,
+            np.array([[0.5, 0.5, 0.5], [0.0, 0.0, 0.0], [2.0, 1.0, 1.0]]),
+            np.array([4.0 / 3.0, 7.0 / 9.0, 4.0 / 9.0]),
+            1.0 / 9.0,
+            None,
+            np.array([2.0 / 9.0, 0.0, 0.0, 0.0]),
+        ),
+        Problem(
+            "hs71",
+            hs71,
+            np.array([[1.0, 5.0, 5.0, 1.0], [2.0, 4.0, 4.0, 2.0], [1.5, 4.5, 3.5, 1.5]]),
+            hs71_x,
+            17.0140173,
+            None,
+            None,
+        ),
         Problem("qp", qp, rng.standard_normal((3, qx.size)) * 2.0, qx, qf, None, qlam),
-        Problem("rosen_disk", rosen_disk, np.array([[-1.2, 1.0], [0.0, 0.0], [0.5, -0.8]]),
-                rx, rf, None, np.array([rlam])),
-        Problem("projection", pr, rng.uniform(-3.0, 3.0, (3, px.size)), px, pf,
-                plam_eq, plam_in),
+        Problem(
+            "rosen_disk",
+            rosen_disk,
+            np.array([[-1.2, 1.0], [0.0, 0.0], [0.5, -0.8]]),
+            rx,
+            rf,
+            None,
+            np.array([rlam]),
+        ),
+        Problem("projection", pr, rng.uniform(-3.0, 3.0, (3, px.size)), px, pf, plam_eq, plam_in),
     ]
 
 
@@ -205,14 +243,13 @@ def test_known_optimum(prob: Problem):
     n_starts = prob.x0s.shape[0]
     assert res.x.shape == prob.x0s.shape
     for i in range(n_starts):
-        msg = f"{prob.name} start {i}: {jax.tree.map(lambda a: a[i], res)}"
+        msg = f"{prob.name} start {i}: {jax.tree.map(lambda a, i=i: a[i], res)}"
         assert bool(res.converged[i]), msg
         assert not bool(res.failed[i]), msg
         assert float(res.max_violation[i]) <= SETTINGS.feas_tol, msg
         assert float(res.stationarity[i]) <= SETTINGS.stat_tol, msg
         np.testing.assert_allclose(res.x[i], prob.x_star, atol=prob.x_tol, err_msg=msg)
-        np.testing.assert_allclose(float(res.f[i]), prob.f_star, atol=1e-4, rtol=1e-6,
-                                   err_msg=msg)
+        np.testing.assert_allclose(float(res.f[i]), prob.f_star, atol=1e-4, rtol=1e-6, err_msg=msg)
         if prob.lam_eq is not None:
             np.testing.assert_allclose(res.lam_eq[i], prob.lam_eq, atol=1e-3, err_msg=msg)
         if prob.lam_in is not None:
@@ -228,10 +265,15 @@ def test_augmented_lagrangian_formula():
     lam_eq = jnp.array([1.0, 2.0])
     lam_in = jnp.array([3.0, 0.0, 1.0])
     mu = 10.0
-    ref = (1.5 + (0.3 - 0.4) + 5.0 * (0.09 + 0.04)
-           + ((max(0.0, 3.0 - 10.0) ** 2 - 9.0) + (5.0**2 - 0.0) + (1.0 - 1.0)) / 20.0)
+    ref = (
+        1.5
+        + (0.3 - 0.4)
+        + 5.0 * (0.09 + 0.04)
+        + ((max(0.0, 3.0 - 10.0) ** 2 - 9.0) + (5.0**2 - 0.0) + (1.0 - 1.0)) / 20.0
+    )
     np.testing.assert_allclose(
-        float(augmented_lagrangian(f, c_eq, c_in, lam_eq, lam_in, mu)), ref, rtol=1e-12)
+        float(augmented_lagrangian(f, c_eq, c_in, lam_eq, lam_in, mu)), ref, rtol=1e-12
+    )
     # gradient w.r.t. the constraints gives the first-order multiplier update
     g_eq, g_in = jax.grad(augmented_lagrangian, argnums=(1, 2))(f, c_eq, c_in, lam_eq, lam_in, mu)
     np.testing.assert_allclose(g_eq, lam_eq + mu * c_eq, rtol=1e-12)
@@ -255,7 +297,8 @@ def _nan_region_hs71(x, args):
 def test_nan_start_is_isolated():
     x0s = jnp.asarray(
         [[1.0, 5.0, 5.0, 1.0], [2.0, 4.0, 4.0, 2.0], [1.5, 4.5, 3.5, 1.5], [1.0, 2.0, 3.0, 4.0]],
-        F64)
+        F64,
+    )
     mode = jnp.array([0, 1, 0, 2])
     s = SETTINGS._replace(x_max=1e6)
     batch = jax.jit(jax.vmap(lambda x0, p: al_minimize(_poisoned_hs71, x0, s, p)))(x0s, mode)
@@ -274,8 +317,9 @@ def test_nan_start_is_isolated():
         assert bool(batch.converged[i]) and bool(one.converged)
         assert not bool(batch.failed[i])
         for name in ("x", "f", "lam_eq", "lam_in", "penalty"):
-            np.testing.assert_allclose(getattr(batch, name)[i], getattr(one, name),
-                                       rtol=1e-8, atol=1e-10, err_msg=name)
+            np.testing.assert_allclose(
+                getattr(batch, name)[i], getattr(one, name), rtol=1e-8, atol=1e-10, err_msg=name
+            )
         for name in ("n_fun_evals", "n_inner", "n_outer"):
             assert int(getattr(batch, name)[i]) == int(getattr(one, name)), name
         assert np.all(np.isfinite(np.asarray(batch.lam_in[i])))

@@ -19,7 +19,7 @@ def test_basis_reproduces_polynomials_of_degree_up_to_3():
         j = min(int(np.floor(s)), n - 4)
         u = s - j
         m = np.array([[1, 4, 1, 0], [-3, 0, 3, 0], [3, -6, 3, 0], [-1, 3, -3, 1]]) / 6
-        ref = np.array([1, u, u * u, u**3]) @ m @ ctrl[:, j:j + 4].T
+        ref = np.array([1, u, u * u, u**3]) @ m @ ctrl[:, j : j + 4].T
         np.testing.assert_allclose(q[:, k], ref, atol=1e-12)
 
 
