@@ -579,6 +579,26 @@ def summary_markdown(run: Mapping[str, Any], solutions: Mapping[str, np.ndarray]
                 ("relative difference", _fmt(check.get("cost_rel_diff"), "{:.1e}")),
             ],
         )
+        limits = check.get("c_violations")
+        if limits:
+            lines += [
+                "Limits recomputed from the MuJoCo C torques, wrench and site positions on every "
+                "sample of best.npz (largest violation, 0 where it holds):",
+                "",
+            ]
+            units = {
+                "joint_angle": "rad",
+                "joint_speed": "rad/s",
+                "joint_torque": "N m",
+                "friction": "N",
+                "zmp": "m",
+                "self_collision": "m",
+            }
+            lines += _table(
+                ("group", "max violation", "unit"),
+                [(g, _fmt(v, "{:.3g}"), units.get(g, "")) for g, v in limits.items()],
+                "lrl",
+            )
 
     iterations = _get(timing, "iterations", {})
     timing_rows = [
