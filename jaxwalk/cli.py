@@ -74,7 +74,7 @@ def cmd_check(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    setup_jax()
+    setup_jax(x64=args.what == "search")  # the search assesses its results in float64
     if args.what == "dynamics":
         from jaxwalk.bench import bench_dynamics
 
