@@ -107,6 +107,36 @@ def cmd_sweep(args) -> int:
     return run_sweep(cases, Path(args.out), config_path=Path(args.config))
 
 
+def cmd_verify(args) -> int:
+    """Re-check saved cases with MuJoCo C; writes verification.json into each case folder."""
+    setup_jax(x64=True)
+    from jaxwalk import io
+    from jaxwalk.verify import recheck_case
+
+    root = Path(args.dir)
+    cases = (
+        [root]
+        if (root / "run.json").is_file()
+        else sorted(p for p in root.iterdir() if (p / "run.json").is_file())
+    )
+    if not cases:
+        print(f"jaxwalk verify: {root}: no case folders (no */run.json)", file=sys.stderr)
+        return 2
+    failed = 0
+    for case_dir in cases:
+        r = recheck_case(case_dir)
+        io.write_json(case_dir / "verification.json", r)
+        worst = max(r["violations_at_via_points"].items(), key=lambda kv: kv[1])
+        print(
+            f"{case_dir}: {'passed' if r['passed'] else 'FAILED'}  rule "
+            f"{r['consistency_rule_max_rel']:.1e}  cost {r['cost_from_mj_inverse']:.4f} J "
+            f"(saved {r['cost_saved']:.4f}, rel {r['cost_rel_diff']:.1e})  worst at via points "
+            f"{worst[0]} {worst[1]:.2e}"
+        )
+        failed += not r["passed"]
+    return 1 if failed else 0
+
+
 def cmd_report(args) -> int:
     from jaxwalk.report import report_dir
 
@@ -135,6 +165,9 @@ def main(argv=None) -> int:
     b.add_argument("--config", default="sweeps/paper.toml")
     b.add_argument("--out", default=None)
     b.set_defaults(fn=cmd_bench)
+    v = sub.add_parser("verify", help="re-check saved cases with MuJoCo C (verification.json)")
+    v.add_argument("dir")
+    v.set_defaults(fn=cmd_verify)
     c = sub.add_parser("check", help="print a robot and check its dynamics against MuJoCo C")
     c.add_argument("--robot", default="biped12")
     c.set_defaults(fn=cmd_check)

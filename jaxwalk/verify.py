@@ -140,3 +140,119 @@ def verify_best(robot: Robot, best: dict, *, stance: str = "left", constraints=N
         "tau_c": tau_c,
         "wrench_c": wrench_c,
     }
+
+
+def via_point_states(robot: Robot, ctrl, step_time: float, n_via: int):
+    """Whole-model states at the via points of a saved solution (ctrl (12, Np) from best.npz).
+
+    Built with jaxwalk's spline and stance kinematics (themselves tested against MuJoCo C
+    kinematics); everything downstream of the states is MuJoCo C.
+    """
+    from jaxwalk import spline
+    from jaxwalk.kinematics import stance_kinematics
+
+    t = np.linspace(0.0, step_time, n_via)
+    q, qd, qdd = (np.asarray(x) for x in spline.evaluate_at(np.asarray(ctrl), t, step_time))
+    k = stance_kinematics(robot, q, qd, qdd, "left")
+    return t, np.asarray(k.qpos), np.asarray(k.qvel), np.asarray(k.qacc)
+
+
+def recheck_case(case_dir, *, tol: float | None = None) -> dict:
+    """Re-check a saved case with MuJoCo C at its via points and on its dense grid.
+
+    Reads run.json and best.npz only. At the via points (where the optimisation enforces the
+    constraints, eq. 16) every group must hold to `tol` (the case's tolerance); on the dense grid
+    the excursions between via points are reported, not judged.
+    """
+    from pathlib import Path
+
+    from jaxwalk import io
+    from jaxwalk import problem as P
+    from jaxwalk.config import CaseConfig
+    from jaxwalk.robot import load_robot
+
+    case_dir = Path(case_dir)
+    run = io.read_json(case_dir / "run.json")
+    best = io.read_npz(case_dir / "best.npz")
+    case = CaseConfig.from_dict(run["config"], source=str(case_dir / "run.json"))
+    tol = case.solver.tol if tol is None else tol
+    robot = load_robot(case.robot)
+    c = case.constraints
+    dense = verify_best(robot, best, constraints=c)
+    t, qpos, qvel, qacc = via_point_states(robot, best["ctrl"], case.step_time, case.n_via)
+    via = {
+        "t": t,
+        "qpos": qpos,
+        "qvel": qvel,
+        "qacc": qacc,
+        "cost": best["cost"],
+        "tau": np.zeros((len(t), 12)),
+        "wrench": np.zeros((len(t), 6)),
+    }
+    # tau and wrench at the via points from mj_inverse alone (split by its free-joint rows)
+    at_via = verify_best(robot, via)
+    via["tau"], via["wrench"] = at_via["tau_c"], at_via["wrench_c"]
+    limits = constraint_check(
+        robot,
+        via,
+        at_via["tau_c"],
+        at_via["wrench_c"],
+        zmp_margin=c.zmp_margin,
+        friction=c.friction,
+        torsion_radius=c.torsion_radius,
+        knee_distance=c.knee_distance,
+        ankle_distance=c.ankle_distance,
+    )
+    # swing sole: on its footprints at rest at both ends; outline above the virtual floor
+    m = robot.mj_model
+    d = mujoco.MjData(m)
+    problem = P.make_problem(robot, case)
+    pt = robot.sole["right"]
+    floor, pose = (
+        0.0,
+        {"position": 0.0, "orientation": 0.0, "velocity": 0.0, "angular_velocity": 0.0},
+    )
+    for i in range(len(t)):
+        d.qpos[:], d.qvel[:] = qpos[i], qvel[i]
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        rot = d.xmat[pt.body].reshape(3, 3)
+        x = d.xpos[pt.body] + rot @ pt.offset
+        corners = x[:, None] + (rot @ pt.rot) @ robot.sole_corners.T  # (3, 8)
+        f = np.asarray(P.virtual_floor(problem, corners[0], corners[1]))
+        floor = max(floor, float(np.max(f - corners[2])))
+        if i in (0, len(t) - 1):
+            target = problem.start if i == 0 else problem.end
+            jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+            mujoco.mj_jac(m, d, jp, jr, x, pt.body)
+            pose["position"] = max(pose["position"], float(np.abs(x - target).max()))
+            pose["orientation"] = max(
+                pose["orientation"], float(np.abs(rot @ pt.rot - np.eye(3)).max())
+            )
+            pose["velocity"] = max(pose["velocity"], float(np.abs(jp @ qvel[i]).max()))
+            pose["angular_velocity"] = max(
+                pose["angular_velocity"], float(np.abs(jr @ qvel[i]).max())
+            )
+    at_via_points = {
+        **limits,
+        "floor": max(floor, 0.0),
+        **{f"swing_{k}": v for k, v in pose.items()},
+    }
+    ok = (
+        dense["consistency_rule_max_rel"] < 1e-9
+        and dense["cost_rel_diff"] < 0.01
+        and max(at_via_points.values()) <= tol
+    )
+    return {
+        "case": case.name,
+        "passed": bool(ok),
+        "tol": tol,
+        "via_points": len(t),
+        "consistency_rule_max_rel": dense["consistency_rule_max_rel"],
+        "stance_site_max_offset_m": dense["stance_site_max_offset_m"],
+        "cost_saved": dense["cost_saved"],
+        "cost_from_mj_inverse": dense["cost_from_mj_inverse"],
+        "cost_rel_diff": dense["cost_rel_diff"],
+        "violations_at_via_points": at_via_points,
+        "violations_between_via_points": dense.get("c_violations", {}),
+    }

@@ -101,3 +101,15 @@ def test_a_diverging_start_does_not_disturb_the_others(biped):
 def test_unreachable_stride_rejected_before_compiling():
     with pytest.raises(ConfigError, match="stride"):
         search.prepare(dataclasses.replace(SMALL, stride=2.5))
+
+
+def test_recheck_of_the_saved_case_passes_at_the_via_points(small_run):
+    from jaxwalk.verify import recheck_case
+
+    folder, _ = small_run
+    r = recheck_case(folder)
+    assert r["passed"], r
+    assert r["via_points"] == SMALL.n_via
+    assert max(r["violations_at_via_points"].values()) <= SMALL.solver.tol
+    assert set(r["violations_at_via_points"]) >= {"joint_torque", "friction", "zmp", "floor",
+                                                  "swing_position", "swing_velocity"}
