@@ -12,6 +12,8 @@ the guess already clears the floor and keeps the feet apart from the start.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -84,7 +86,7 @@ def random_pelvis(problem: Problem, key, n):
     """n random pelvis poses at t = 0 in a box between the feet: position (n, 3), rpy (n, 3)."""
     c = problem.case
     reach = leg_reach(problem.robot)
-    hip_y = _hip_half_width(problem.robot)
+    hip_y = hip_half_width(problem.robot)
     # height: both soles within 87..98% of the leg's reach from their hips
     horiz = np.hypot(c.stride / 2, max(c.width / 2 - hip_y, 0.0))
     z_top = np.sqrt(max(reach**2 - horiz**2, 0.0)) - _hip_height(problem.robot)
@@ -95,6 +97,7 @@ def random_pelvis(problem: Problem, key, n):
     return box[:, :3], box[:, 3:]
 
 
+@functools.cache
 def _leg_geometry(robot):
     """Hip centre (pelvis frame) of the right leg and its reach to the sole point at q = 0."""
     import mujoco
@@ -117,7 +120,8 @@ def leg_reach(robot) -> float:
     return _leg_geometry(robot)[1]
 
 
-def _hip_half_width(robot) -> float:
+def hip_half_width(robot) -> float:
+    """Half the distance between the hip centres, m."""
     return abs(float(_leg_geometry(robot)[0][1]))
 
 

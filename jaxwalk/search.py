@@ -52,7 +52,7 @@ def prepare(case: CaseConfig, path=None) -> P.Problem:
     check_against_robot(
         case,
         leg_reach=guess.leg_reach(robot),
-        hip_half_width=guess._hip_half_width(robot),
+        hip_half_width=guess.hip_half_width(robot),
         sole_half_width=robot.sole_rect[2],
         knee_limits=tuple(knee[0]) if knee else (-np.inf, np.inf),
         path=path,

@@ -111,5 +111,11 @@ def test_recheck_of_the_saved_case_passes_at_the_via_points(small_run):
     assert r["passed"], r
     assert r["via_points"] == SMALL.n_via
     assert max(r["violations_at_via_points"].values()) <= SMALL.solver.tol
-    assert set(r["violations_at_via_points"]) >= {"joint_torque", "friction", "zmp", "floor",
-                                                  "swing_position", "swing_velocity"}
+    assert set(r["violations_at_via_points"]) >= {
+        "joint_torque",
+        "friction",
+        "zmp",
+        "floor",
+        "swing_position",
+        "swing_velocity",
+    }
