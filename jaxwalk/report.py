@@ -687,8 +687,30 @@ def report_case(case_dir: str | os.PathLike[str]) -> list[Path]:
         io.save_figure(fig, folder / name, dpi=DPI)
         for name, fig in zip(FIGURES, figures(), strict=True)
     ]
+    siblings = _sibling_convergence(folder, cfg)
+    if siblings and _get(run, "summary.convergence"):
+        summary = dict(run["summary"])
+        summary["convergence"] = {**summary["convergence"], **siblings}
+        run = {**run, "summary": summary}
     written.append(io.write_text(folder / "summary.md", summary_markdown(run, sol)))
     return written
+
+
+SAME_GAIT = ("robot", "stride", "width", "step_time", "n_ctrl", "n_via")
+
+
+def _sibling_convergence(folder: Path, cfg: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """Convergence of the same gait from other initial guesses, read from sibling case folders."""
+    out = {}
+    for other in sorted(folder.parent.iterdir()):
+        if other == folder or not (other / "run.json").is_file():
+            continue
+        o = io.read_json(other / "run.json")
+        c = o.get("config", {})
+        if all(c.get(k) == cfg.get(k) for k in SAME_GAIT) and c.get("init") != cfg.get("init"):
+            for s, v in (_get(o, "summary.convergence") or {}).items():
+                out[f"{s} (case {other.name})"] = v
+    return out
 
 
 def report_dir(out_dir: str | os.PathLike[str]) -> list[Path]:

@@ -256,3 +256,15 @@ def test_report_and_config_never_import_jax():
     code = "import sys, jaxwalk.report, jaxwalk.config; print('jax' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_same_gait_from_another_init_is_listed_beside(tmp_path):
+    write_case(tmp_path / "a")
+    b = write_case(tmp_path / "b", seed=1)
+    run = io.read_json(b / "run.json")
+    run["config"]["init"] = "line"
+    run["summary"]["convergence"] = {"line": {"n_starts": 60, "n_converged": 7, "best_cost": 9.5}}
+    io.write_json(b / "run.json", run)
+    report.report_dir(tmp_path)
+    text = (tmp_path / "a" / "summary.md").read_text()
+    assert "| line (case b) | 60 | 7 | 11.7 % | 9.50 |" in text
