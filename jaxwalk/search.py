@@ -47,6 +47,12 @@ def settings_of(case: CaseConfig) -> S.ALSettings:
 
 def prepare(case: CaseConfig, path=None) -> P.Problem:
     """Load the robot, reject what it cannot walk (naming the key), build the problem."""
+    if not case.periodic:
+        where = f"{path}: case '{case.name}'" if path else f"case '{case.name}'"
+        raise ConfigError(
+            f"{where}: key 'periodic' = false (fixed start and end configurations) "
+            "is not supported by the search yet; use periodic = true"
+        )
     robot = load_robot(case.robot)
     knee = [robot.angle_limit[k] for k, n in enumerate(robot.leg_joints) if "knee" in n]
     check_against_robot(

@@ -119,3 +119,8 @@ def test_recheck_of_the_saved_case_passes_at_the_via_points(small_run):
         "swing_position",
         "swing_velocity",
     }
+
+
+def test_fixed_end_mode_is_rejected_with_its_key():
+    with pytest.raises(ConfigError, match="'periodic'"):
+        search.prepare(dataclasses.replace(SMALL, periodic=False))
