@@ -34,11 +34,11 @@ def setup_jax(x64: bool = False) -> None:
 def cmd_check(args) -> int:
     """Print the robot and check the dynamics against MuJoCo C on random states."""
     setup_jax(x64=True)
-    import mujoco
     import numpy as np
 
     from jaxwalk.dynamics import stance_dynamics_jit
     from jaxwalk.robot import load_robot
+    from jaxwalk.verify import verify_best
 
     robot = load_robot(args.robot)
     print(robot.describe())
@@ -46,26 +46,12 @@ def cmd_check(args) -> int:
     lo, hi = robot.angle_limit.T
     q = rng.uniform(lo + 0.05, hi - 0.05, (8, 12))
     qd, qdd = rng.uniform(-2, 2, (8, 12)), rng.uniform(-20, 20, (8, 12))
-    m = robot.mj_model
-    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
-    d = mujoco.MjData(m)
     worst = 0.0
     for stance in ("left", "right"):
         out = stance_dynamics_jit(robot, q, qd, qdd, stance)
-        pt = robot.sole[stance]
-        for i in range(len(q)):
-            d.qpos[:], d.qvel[:], d.qacc[:] = out.qpos[i], out.qvel[i], out.qacc[i]
-            mujoco.mj_inverse(m, d)
-            x = d.xpos[pt.body] + d.xmat[pt.body].reshape(3, 3) @ pt.offset
-            jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
-            mujoco.mj_jac(m, d, jp, jr, x, pt.body)
-            full = np.zeros(m.nv)
-            full[robot.leg_dofs] = out.tau[i]
-            rhs = full + np.vstack([jp, jr]).T @ np.asarray(out.wrench[i])
-            rows = np.r_[0:6, robot.leg_dofs]
-            worst = max(
-                worst, np.abs(rhs - d.qfrc_inverse)[rows].max() / np.abs(d.qfrc_inverse).max()
-            )
+        states = {k: np.asarray(getattr(out, k)) for k in ("qpos", "qvel", "qacc", "tau", "wrench")}
+        check = verify_best(robot, {**states, "t": np.arange(len(q)), "cost": 0.0}, stance=stance)
+        worst = max(worst, check["consistency_rule_max_rel"])
     print(
         f"dynamics check against mj_inverse (16 random states, both stances): "
         f"max relative error {worst:.2e}"

@@ -358,12 +358,13 @@ def run_case(
         **{f"violation_{k}": v for k, v in r.violation.items()},
     )
     io.write_npz(folder / "best.npz", **traj)
+    best_margin = P.margins(problem, jnp.asarray(r.ctrl[pick]))  # one evaluation, every group
     margins = {
         g: {
             "max_violation": float(r.violation[g][pick]),
             "unit": P.GROUPS[g][1],
             "between_via_points": float(r.dense_violation[g][pick]),
-            "min_margin": float(np.asarray(P.margins(problem, jnp.asarray(r.ctrl[pick]))[g])),
+            "min_margin": float(np.asarray(best_margin[g])),
         }
         for g in P.GROUPS
     }

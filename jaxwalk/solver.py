@@ -501,7 +501,7 @@ def al_minimize(
     m_in = math.prod(out_shape[2].shape)
     merit = _make_merit(fun, args, dtype)
     if settings.inner == "lbfgs_wolfe":
-        return _flat_result(_solve_flat(merit, x0, settings, m_eq, m_in))
+        return _to_result(_solve_flat(merit, x0, settings, m_eq, m_in))
     return _solve_nested(merit, x0, settings, m_eq, m_in)
 
 
@@ -536,7 +536,7 @@ def al_resume(
 
 def al_result(state) -> ALResult:
     """The :class:`ALResult` of a (finished or interrupted) resumable solve."""
-    return _flat_result(state)
+    return _to_result(state)
 
 
 # --------------------------------------------------------------------------------------
@@ -882,7 +882,8 @@ def _solve_flat(
     return jax.lax.while_loop(cond, body, init)
 
 
-def _flat_result(c: _Flat) -> ALResult:
+def _to_result(c: _Flat | _Nested) -> ALResult:
+    """The public result of either solver's loop state (both carry these fields)."""
     return ALResult(
         x=c.x,
         f=c.f,
@@ -1025,18 +1026,4 @@ def _solve_nested(merit, x0: jax.Array, s: ALSettings, m_eq: int, m_in: int) -> 
         done=jnp.asarray(False),
     )
     c = jax.lax.while_loop(lambda c: ~c.done, outer_body, init)
-    return ALResult(
-        x=c.x,
-        f=c.f,
-        max_violation=c.viol,
-        kkt_violation=c.kkt,
-        lam_eq=c.lam_eq,
-        lam_in=c.lam_in,
-        penalty=c.mu,
-        converged=c.converged,
-        failed=c.failed,
-        n_outer=c.n_outer,
-        n_inner=c.n_inner,
-        n_fun_evals=c.n_evals,
-        stationarity=c.stat,
-    )
+    return _to_result(c)

@@ -86,6 +86,7 @@ def verify_best(robot: Robot, best: dict, *, stance: str = "left", constraints=N
     t = np.asarray(best["t"])
     n = len(t)
     rule, pinned, pinned_v = 0.0, 0.0, 0.0
+    rows = np.r_[0:6, robot.leg_dofs]
     tau_c = np.zeros((n, 12))
     wrench_c = np.zeros((n, 6))
     for i in range(n):
@@ -98,9 +99,9 @@ def verify_best(robot: Robot, best: dict, *, stance: str = "left", constraints=N
         full = np.zeros(m.nv)
         full[robot.leg_dofs] = best["tau"][i]
         q = d.qfrc_inverse
-        rule = max(
-            rule, np.abs(full + jac.T @ best["wrench"][i] - q).max() / max(np.abs(q).max(), 1e-9)
-        )
+        # free-joint and leg rows: locked joints' rows hold their holding torque, not in tau
+        err = (full + jac.T @ best["wrench"][i] - q)[rows]
+        rule = max(rule, np.abs(err).max() / max(np.abs(q).max(), 1e-9))
         pinned = max(pinned, np.abs(x).max())
         pinned_v = max(pinned_v, np.abs(jac @ d.qvel).max())
         # independent split: the 6 free-joint rows give W, the leg rows then give tau
