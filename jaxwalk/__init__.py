@@ -7,6 +7,7 @@ of jax: the report reads saved files only, and configs are checked before anythi
 import importlib
 
 _EXPORTS = {
+    "GaitLibrary": "jaxwalk.library",
     "Robot": "jaxwalk.robot",
     "RobotError": "jaxwalk.robot",
     "load_robot": "jaxwalk.robot",

@@ -80,17 +80,18 @@ def cmd_bench(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from jaxwalk.config import ConfigError, load_sweep
+    from jaxwalk.config import ConfigError, load_study, load_sweep
 
     try:
         cases = load_sweep(args.config, starts=args.starts, seed=args.seed)
+        study = load_study(args.config)
     except ConfigError as e:
         print(f"jaxwalk sweep: {e}", file=sys.stderr)
         return 2
     setup_jax(x64=True)  # the solve runs in the case's dtype; the assessment is float64
     from jaxwalk.search import run_sweep
 
-    return run_sweep(cases, Path(args.out), config_path=Path(args.config))
+    return run_sweep(cases, Path(args.out), config_path=Path(args.config), study=study)
 
 
 def cmd_verify(args) -> int:
@@ -131,6 +132,193 @@ def cmd_report(args) -> int:
     return 0
 
 
+def _load_case(cmd: str, case_dir: Path):
+    """(plan, run, robot) of a case folder, or an error message for the user."""
+    from jaxwalk.robot import RobotError, load_robot
+    from jaxwalk.simulate import load_plan
+
+    plan, run = load_plan(case_dir)
+    cfg = run.get("config")
+    if not isinstance(cfg, dict) or "stride" not in cfg or "width" not in cfg:
+        raise ValueError(f"{case_dir / 'run.json'}: missing key 'config' (stride, width)")
+    if not run.get("summary", {}).get("n_converged"):
+        print(
+            f"jaxwalk {cmd}: {case_dir}: warning: no start converged; best.npz is the least"
+            " infeasible start",
+            file=sys.stderr,
+        )
+    try:
+        robot = load_robot(cfg.get("robot", "biped12"))
+    except RobotError as e:
+        raise ValueError(str(e)) from None
+    return plan, run, robot
+
+
+def _open_case(cmd: str, args):
+    """(case_dir, out, plan, run, robot) for jaxwalk simulate / baseline, or None after
+    printing the one-line error."""
+    # Offscreen rendering (the filmstrip): the GL backend is chosen when mujoco is imported.
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    case_dir = Path(args.case_dir)
+    if args.steps < 1 or args.trials < 0:
+        print(f"jaxwalk {cmd}: --steps must be >= 1 and --trials >= 0", file=sys.stderr)
+        return None
+    try:
+        plan, run, robot = _load_case(cmd, case_dir)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"jaxwalk {cmd}: {e}", file=sys.stderr)
+        return None
+    return case_dir, Path(args.out) if args.out else case_dir, plan, run, robot
+
+
+def _sim_options(p) -> None:
+    p.add_argument("case_dir", help="a case folder written by jaxwalk sweep")
+    p.add_argument("--steps", type=int, default=10, help="steps to walk (default 10)")
+    p.add_argument(
+        "--trials", type=int, default=10, help="perturbed executions with the default model errors"
+    )
+    p.add_argument("--out", default=None, help="output folder (default: the case folder)")
+    p.add_argument(
+        "--push",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("FX", "FY"),
+        help="also push the pelvis in the perturbed trials, N, at t = 1.0 s for 0.1 s",
+    )
+    p.add_argument("--no-balance", action="store_true", help="turn the eq. 20 balancer off")
+
+
+def _errors_and_gains(args):
+    import dataclasses
+
+    from jaxwalk.simulate import DEFAULT_ERRORS, Gains
+
+    errors = DEFAULT_ERRORS
+    if args.push is not None:
+        errors = dataclasses.replace(errors, push=tuple(args.push), push_time=1.0)
+    return errors, Gains(balance=not args.no_balance)
+
+
+def cmd_simulate(args) -> int:
+    """Closed-loop execution of a case's best step in MuJoCo: sim.json, sim.npz, figures."""
+    import time
+
+    from jaxwalk import io
+    from jaxwalk.report import report_simulation
+    from jaxwalk.simulate import execute, render_filmstrip
+
+    opened = _open_case("simulate", args)
+    if opened is None:
+        return 2
+    case_dir, out, plan, run, robot = opened
+    cfg = run["config"]
+    errors, gains = _errors_and_gains(args)
+    print(f"simulate {case_dir}: {args.steps} steps, nominal + {args.trials} perturbed trials")
+    t0 = time.perf_counter()
+    res, nominal = execute(
+        robot,
+        plan,
+        cfg["stride"],
+        cfg["width"],
+        steps=args.steps,
+        trials=args.trials,
+        errors=errors,
+        gains=gains,
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    a = nominal.arrays
+    io.write_npz(out / "sim.npz", **a)
+    film = None
+    try:
+        film = str(render_filmstrip(robot, a["qpos"], a["time"], out / "filmstrip.png"))
+    except RuntimeError as e:
+        print(f"jaxwalk simulate: no filmstrip: {e}", file=sys.stderr)
+        res["filmstrip_error"] = str(e)
+    res = {
+        "case": case_dir.name,
+        "stride": cfg["stride"],
+        "width": cfg["width"],
+        "step_time": cfg["step_time"],
+        **res,
+        "filmstrip": film,
+        "wall_s_total": time.perf_counter() - t0,
+    }
+    io.write_json(out / "sim.json", res)
+    for path in report_simulation(out):
+        print(path)
+    print(f"wrote {out / 'sim.json'} in {res['wall_s_total']:.1f} s")
+    return 0 if not res["fell"] else 1
+
+
+def cmd_baseline(args) -> int:
+    """The capture-point baseline for a case's gait, executed like the optimum: baseline.json."""
+    import time
+
+    opened = _open_case("baseline", args)
+    if opened is None:
+        return 2
+    case_dir, out, plan, run, robot = opened
+    setup_jax(x64=True)
+    import numpy as np
+
+    from jaxwalk import io
+    from jaxwalk.capture_point import baseline_plan
+    from jaxwalk.config import CaseConfig, ConfigError
+    from jaxwalk.report import report_simulation
+    from jaxwalk.simulate import execute
+
+    try:
+        case = CaseConfig.from_dict(run["config"], source=str(case_dir / "run.json"))
+    except ConfigError as e:
+        print(f"jaxwalk baseline: {e}", file=sys.stderr)
+        return 2
+    z_c = args.z_c if args.z_c is not None else float(np.mean(plan["com"][:, 2]))
+    t0 = time.perf_counter()
+    bplan, pattern, info = baseline_plan(case, z_c=z_c)
+    print(
+        f"baseline {case_dir}: capture-point gait, COM height {z_c:.3f} m, planned "
+        f"{info['planned_cost']:.2f} J (optimum {float(plan['cost']):.2f} J)"
+    )
+    errors, gains = _errors_and_gains(args)
+    res, nominal = execute(
+        robot,
+        bplan,
+        case.stride,
+        case.width,
+        steps=args.steps,
+        trials=args.trials,
+        errors=errors,
+        gains=gains,
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    io.write_npz(
+        out / "baseline_plan.npz",
+        **bplan,
+        lipm_com=pattern.com,
+        lipm_zmp=pattern.zmp,
+        lipm_dcm=pattern.dcm,
+        lipm_t=pattern.t,
+    )
+    io.write_npz(out / "baseline_sim.npz", **nominal.arrays)
+    doc = {
+        "case": case_dir.name,
+        "method": "capture point (DCM) walking pattern, Englsberger et al. 2011; IK joint "
+        "trajectories; same stabiliser and simulation as jaxwalk simulate",
+        "cost_per_step": res["executed_cost_per_step"],
+        "cost_per_step_mean": res["executed_cost_mean"],
+        **{k: v for k, v in res.items() if k not in ("executed_cost_per_step",)},
+        "pattern": info,
+        "optimal_planned_cost": float(plan["cost"]),
+        "wall_s_total": time.perf_counter() - t0,
+    }
+    io.write_json(out / "baseline.json", doc)
+    for path in report_simulation(out):
+        print(path)
+    print(f"wrote {out / 'baseline.json'}")
+    return 0 if not res["fell"] else 1
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="jaxwalk", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -154,6 +342,18 @@ def main(argv=None) -> int:
     v = sub.add_parser("verify", help="re-check saved cases with MuJoCo C (verification.json)")
     v.add_argument("dir")
     v.set_defaults(fn=cmd_verify)
+    m = sub.add_parser("simulate", help="walk a case's best step in closed loop in MuJoCo")
+    _sim_options(m)
+    m.set_defaults(fn=cmd_simulate)
+    bl = sub.add_parser("baseline", help="capture-point baseline for a case's gait, simulated")
+    _sim_options(bl)
+    bl.add_argument(
+        "--z-c",
+        type=float,
+        default=None,
+        help="COM height of the pattern, m (default: the optimum's mean COM height)",
+    )
+    bl.set_defaults(fn=cmd_baseline)
     c = sub.add_parser("check", help="print a robot and check its dynamics against MuJoCo C")
     c.add_argument("--robot", default="biped12")
     c.set_defaults(fn=cmd_check)

@@ -25,6 +25,18 @@ Layout of a sweep file::
 
 A file without any ``[[case]]`` is one case named after the file's stem.
 
+A ``[grid]`` table turns every case into the Cartesian product of the listed values (first key
+outermost); ``name`` is a format string over the grid keys, so every grid point is its own case
+folder::
+
+    [grid]
+    name = "np{n_ctrl:02d}_seed{seed}"
+    n_ctrl = [6, 8, 10, 12]
+    seed = [0, 1, 2]
+
+A ``[study]`` table names what the sweep's cases are for, so that ``jaxwalk sweep`` and
+``jaxwalk report`` also write the study's own files (``kind = "np_study"`` or ``"library"``).
+
 TOML has no null: leave ``knee_range`` out to use the model's knee limits.
 """
 
@@ -46,7 +58,9 @@ __all__ = [
     "ConfigError",
     "Constraints",
     "Solver",
+    "STUDIES",
     "check_against_robot",
+    "load_study",
     "load_sweep",
 ]
 
@@ -132,6 +146,9 @@ class CaseConfig:
         seed: seed of the random start configurations.
         init: initial-guess strategy, one of ``INIT_STRATEGIES``.
         periodic: periodic gait (eq. 19); ``False`` fixes start and end configurations.
+        warm_starts: this many of the ``n_starts`` starts are taken from the best converged
+            solutions of the nearest complete case of the same sweep folder that differs only in
+            gait (stride, width, step time); 0: all starts random.
         constraints: constraint settings.
         solver: solver settings.
     """
@@ -147,6 +164,7 @@ class CaseConfig:
     seed: int = 0
     init: str = "arc"
     periodic: bool = True
+    warm_starts: int = 0
     constraints: Constraints = Constraints()
     solver: Solver = Solver()
 
@@ -315,7 +333,25 @@ _CASE_RULES: dict[str, Check] = {
     "seed": _integer(ge=0, lt=2**32),
     "init": _choice(*INIT_STRATEGIES),
     "periodic": _boolean,
+    "warm_starts": _integer(ge=0),
 }
+
+STUDIES = ("np_study", "library")
+"""Sweep-level studies (``[study] kind``): ``np_study`` (best cost against control points per
+joint, Fig. 8) and ``library`` (a gait library over stride and step time)."""
+
+# Case keys a [grid] may vary: the scalar ones.
+_GRID_KEYS = (
+    "robot",
+    "stride",
+    "width",
+    "step_time",
+    "n_ctrl",
+    "n_via",
+    "n_starts",
+    "seed",
+    "init",
+)
 
 # sub-table name -> (dataclass, rules)
 _TABLES: dict[str, tuple[type, dict[str, Check]]] = {
@@ -430,6 +466,8 @@ def load_sweep(
     path = Path(path)
     raw = _read_toml(path)
     cases_raw = raw.pop("case", None)
+    grid = _parse_grid(raw.pop("grid", None), path)
+    _parse_study(raw.pop("study", None), path)
     defaults = _parse_table(raw, str(path))
 
     if cases_raw is None:
@@ -454,6 +492,8 @@ def load_sweep(
             except _Bad as e:
                 raise ConfigError(f"command line: {option} {e}") from None
 
+    if grid is not None:
+        cases_raw = _expand_grid(cases_raw, grid, path)
     cases: list[CaseConfig] = []
     seen: dict[str, int] = {}
     for i, case_raw in enumerate(cases_raw, start=1):
@@ -471,6 +511,79 @@ def load_sweep(
         settings = _merge(defaults, _parse_table(case_raw, f"{path}: case '{name}'"))
         cases.append(_build(name, {**settings, **overrides}))
     return cases
+
+
+def _parse_grid(grid: Any, path: Path) -> dict[str, Any] | None:
+    if grid is None:
+        return None
+    if not isinstance(grid, dict):
+        raise ConfigError(f"{path}: key 'grid' must be a table [grid]")
+    grid = dict(grid)
+    template = grid.pop("name", None)
+    if not isinstance(template, str):
+        raise ConfigError(
+            f"{path}: [grid] needs key 'name', a format string over the grid keys such as"
+            ' "np{n_ctrl}_seed{seed}", so that every grid point has its own folder'
+        )
+    if not grid:
+        raise ConfigError(f"{path}: [grid] lists no values (e.g. n_ctrl = [6, 8, 10])")
+    values: dict[str, list] = {}
+    for key, vals in grid.items():
+        if key not in _GRID_KEYS:
+            raise ConfigError(
+                f"{path}: [grid] key '{key}' cannot be varied; a grid varies one of"
+                f" {', '.join(_GRID_KEYS)}"
+            )
+        if not (isinstance(vals, list) and vals):
+            raise ConfigError(f"{path}: key 'grid.{key}' must be a non-empty list")
+        values[key] = [_check_value(_CASE_RULES, key, v, str(path), "grid") for v in vals]
+    try:
+        template.format(**{k: v[0] for k, v in values.items()}, case="case")
+    except (KeyError, IndexError, ValueError) as e:
+        raise ConfigError(
+            f"{path}: key 'grid.name' {template!r} is not a format string over the grid keys"
+            f" {', '.join(values)} (and {{case}}): {e!r}"
+        ) from None
+    return {"name": template, "values": values}
+
+
+def _expand_grid(cases_raw: list[dict], grid: dict[str, Any], path: Path) -> list[dict]:
+    """Every case times every grid point; grid values override the case's own."""
+    import itertools
+
+    keys = list(grid["values"])
+    out = []
+    for case_raw in cases_raw:
+        for point in itertools.product(*grid["values"].values()):
+            values = dict(zip(keys, point))
+            name = grid["name"].format(**values, case=case_raw.get("name", "case"))
+            out.append({**case_raw, **values, "name": name})
+    return out
+
+
+def _parse_study(study: Any, path: Path) -> dict[str, Any] | None:
+    if study is None:
+        return None
+    if not isinstance(study, dict):
+        raise ConfigError(f"{path}: key 'study' must be a table [study]")
+    unknown = set(study) - {"kind"}
+    if unknown:
+        raise ConfigError(
+            f"{path}: unknown key 'study.{sorted(unknown)[0]}' (a [study] has 'kind')"
+        )
+    kind = study.get("kind")
+    if kind not in STUDIES:
+        raise ConfigError(
+            f"{path}: key 'study.kind' must be one of {', '.join(STUDIES)}, got {_show(kind)}"
+        )
+    return {"kind": kind}
+
+
+def load_study(path: str | os.PathLike[str]) -> str | None:
+    """The sweep file's ``[study] kind``, or None (checked as ``load_sweep`` checks it)."""
+    path = Path(path)
+    study = _parse_study(_read_toml(path).get("study"), path)
+    return study["kind"] if study else None
 
 
 def check_against_robot(

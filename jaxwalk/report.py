@@ -29,6 +29,10 @@ __all__ = [
     "knee_speed_figure",
     "report_case",
     "report_dir",
+    "report_simulation",
+    "sim_cost_figure",
+    "sim_tracking_figure",
+    "simulation_markdown",
     "summary_markdown",
     "swing_foot_figure",
 ]
@@ -652,7 +656,7 @@ def report_case(case_dir: str | os.PathLike[str]) -> list[Path]:
             sol["cost"],
             sol["converged"],
             init=sol.get("init"),
-            baseline_cost=_get(run, "summary.baseline_cost"),
+            baseline_cost=_baseline_cost(folder, run),
             title=title,
         )
         yield knee_speed_figure(
@@ -692,8 +696,215 @@ def report_case(case_dir: str | os.PathLike[str]) -> list[Path]:
         summary = dict(run["summary"])
         summary["convergence"] = {**summary["convergence"], **siblings}
         run = {**run, "summary": summary}
-    written.append(io.write_text(folder / "summary.md", summary_markdown(run, sol)))
+    text = summary_markdown(run, sol)
+    if (folder / "sim.json").is_file() or (folder / "baseline.json").is_file():
+        written += _simulation_figures(folder)
+        text += "\n" + simulation_markdown(folder)
+    written.append(io.write_text(folder / "summary.md", text))
     return written
+
+
+# --- closed-loop execution (jaxwalk simulate / baseline) ---------------------------------------
+
+SIM_FIGURES = ("sim_cost.png", "sim_tracking.png")
+
+
+def _baseline_cost(folder: Path, run: Mapping[str, Any]) -> float | None:
+    """The capture-point baseline's executed cost per step (baseline.json), if there is one."""
+    if (folder / "baseline.json").is_file():
+        return _get(io.read_json(folder / "baseline.json"), "cost_per_step_mean")
+    return _get(run, "summary.baseline_cost")
+
+
+def _trial_costs(doc: Mapping[str, Any]) -> np.ndarray:
+    return np.array(
+        [c for row in doc.get("trials", []) for c in row.get("executed_cost_per_step", [])], float
+    )
+
+
+def sim_cost_figure(sim: Mapping[str, Any] | None, baseline: Mapping[str, Any] | None) -> Figure:
+    """Executed energy per step against the planned cost (paper Fig. 7 bottom).
+
+    Histograms of every simulated step of the perturbed trials, the nominal execution's steps
+    as ticks, the planned cost dashed red; the capture-point baseline likewise in green.
+    """
+    fig = Figure(figsize=(7.5, 4.5))
+    ax = fig.add_subplot()
+    for doc, color, name in ((sim, "C0", "optimal gait"), (baseline, "C2", "capture point")):
+        if doc is None:
+            continue
+        costs = _trial_costs(doc)
+        if costs.size:
+            n_trials = len(doc.get("trials", []))
+            ax.hist(
+                costs,
+                bins=20,
+                color=color,
+                alpha=0.6,
+                edgecolor="white",
+                label=f"{name}: executed, {n_trials} perturbed trials ({costs.size} steps)",
+            )
+        nominal = np.asarray(doc.get("executed_cost_per_step", []), float)
+        if nominal.size:
+            ax.plot(
+                nominal,
+                np.zeros_like(nominal),
+                "|",
+                color=color,
+                ms=18,
+                mew=2,
+                label=f"{name}: executed, nominal model (mean {nominal.mean():.2f} J)",
+            )
+        planned = doc.get("planned_cost")
+        if planned is not None:
+            ax.axvline(
+                planned,
+                color="red" if doc is sim else "darkgreen",
+                ls="--",
+                lw=1.6,
+                label=f"{name}: planned {planned:.2f} J",
+            )
+    ax.set_xlabel("energy per step (J), eq. 5 on simulated joint torques and speeds")
+    ax.set_ylabel("number of steps")
+    ax.set_title("closed-loop execution in MuJoCo: executed against planned cost")
+    ax.grid(alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize="x-small", loc="best")
+    return fig
+
+
+def sim_tracking_figure(
+    arrays: Mapping[str, np.ndarray], *, stride: float, step_time: float, title: str = ""
+) -> Figure:
+    """ZMP and COM, measured against reference, over the nominal execution (x, y, top view)."""
+    t = np.asarray(arrays["time"])
+    fig = Figure(figsize=(11, 6.5))
+    gs = fig.add_gridspec(2, 2, width_ratios=(1.6, 1))
+    # x less the mean walking speed, so that the tracking errors are visible
+    drift = np.zeros((t.size, 2))
+    drift[:, 0] = stride * t / step_time
+    for row, (axis, name) in enumerate(((0, "x - stride t / step time"), (1, "y"))):
+        ax = fig.add_subplot(gs[row, 0])
+        sub = drift[:, axis]
+        ax.plot(
+            t, arrays["zmp"][:, axis] - sub, color="C0", lw=0.7, alpha=0.8, label="ZMP measured"
+        )
+        ax.plot(
+            t, arrays["zmp_ref"][:, axis] - sub, color="C0", ls="--", lw=1.2, label="ZMP desired"
+        )
+        ax.plot(t, arrays["com"][:, axis] - sub, color="C3", lw=1.4, label="COM")
+        ax.plot(t, arrays["com_ref"][:, axis] - sub, color="k", ls=":", lw=1.2, label="COM planned")
+        ax.plot(
+            t,
+            arrays["com_cmd"][:, axis] - sub,
+            color="C1",
+            lw=0.9,
+            alpha=0.8,
+            label="COM commanded (eq. 20)",
+        )
+        for k in np.arange(step_time, t[-1] if t.size else 0.0, step_time):
+            ax.axvline(k, color="grey", lw=0.4)
+        ax.set_ylabel(f"{name} (m)")
+        ax.grid(alpha=0.3)
+        if row == 0:
+            ax.legend(fontsize="x-small", ncol=3, loc="upper left")
+        else:
+            ax.set_xlabel("time (s); grey: support changes")
+    ax = fig.add_subplot(gs[:, 1])
+    ax.plot(arrays["zmp"][:, 0], arrays["zmp"][:, 1], color="C0", lw=0.5, alpha=0.7, label="ZMP")
+    ax.plot(arrays["com"][:, 0], arrays["com"][:, 1], color="C3", lw=1.4, label="COM")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title("top view")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="x-small")
+    fig.suptitle(f"{title}: balance controller tracking, nominal model")
+    fig.tight_layout()
+    return fig
+
+
+def _simulation_figures(folder: Path) -> list[Path]:
+    sim = io.read_json(folder / "sim.json") if (folder / "sim.json").is_file() else None
+    base = io.read_json(folder / "baseline.json") if (folder / "baseline.json").is_file() else None
+    written = [io.save_figure(sim_cost_figure(sim, base), folder / SIM_FIGURES[0], dpi=DPI)]
+    if sim is not None and (folder / "sim.npz").is_file():
+        fig = sim_tracking_figure(
+            io.read_npz(folder / "sim.npz"),
+            stride=sim["stride"],
+            step_time=sim["step_time"],
+            title=str(sim.get("case", folder.name)),
+        )
+        written.append(io.save_figure(fig, folder / SIM_FIGURES[1], dpi=DPI))
+    return written
+
+
+def simulation_markdown(folder: Path) -> str:
+    """The closed-loop section of summary.md: planned against executed, and the baseline."""
+    sim = io.read_json(folder / "sim.json") if (folder / "sim.json").is_file() else None
+    base = io.read_json(folder / "baseline.json") if (folder / "baseline.json").is_file() else None
+    lines = ["## Closed-loop execution in MuJoCo", ""]
+    rows = []
+    for doc, name in ((sim, "optimal gait"), (base, "capture-point baseline")):
+        if doc is None:
+            continue
+        ts = doc.get("trials_summary", {})
+        rows.append(
+            [
+                name,
+                _fmt(doc.get("planned_cost"), "{:.2f}"),
+                f"{doc.get('steps_completed')}/{_get(doc, 'settings.steps')}"
+                + (f" (fell at {doc['fell_time']:.2f} s)" if doc.get("fell") else ""),
+                _fmt(doc.get("executed_cost_mean"), "{:.2f}"),
+                _fmt(100 * doc["relative_cost_error"], "{:+.1f}%")
+                if doc.get("relative_cost_error") is not None
+                else None,
+                f"{ts.get('n_walked_all_steps')}/{ts.get('n')}",
+                _fmt(ts.get("cost_per_step_median"), "{:.2f}"),
+                _fmt(_get(doc, "zmp_tracking_error.rms"), "{:.4f}"),
+                _fmt(doc.get("advance_per_step"), "{:.3f}") or "-",
+            ]
+        )
+    lines += _table(
+        [
+            "gait",
+            "planned J/step",
+            "steps walked (nominal)",
+            "executed J/step (nominal)",
+            "executed vs planned",
+            "perturbed trials that walked every step",
+            "executed J/step (trials, median)",
+            "ZMP error rms (m)",
+            "advance per step (m)",
+        ],
+        rows,
+    )
+    if sim and base and sim.get("executed_cost_mean") and base.get("executed_cost_mean"):
+        ratio = sim["executed_cost_mean"] / base["executed_cost_mean"]
+        lines += [
+            "",
+            f"Optimal / capture-point executed energy per step: **{ratio:.2f}** "
+            f"({100 * (1 - ratio):.0f}% less). The paper: about a third in simulation, "
+            "55% less on the real robot.",
+        ]
+        sp = _get(base, "pattern.speed_limit_use_max")
+        if sp is not None:
+            lines.append(
+                f"The baseline's joint speeds reach {100 * sp:.0f}% of the limits "
+                "(the optimum respects them)."
+            )
+    lines += [
+        "",
+        "Figures: `sim_cost.png` (Fig. 7 bottom), `sim_tracking.png`, `filmstrip.png` (Fig. 1).",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def report_simulation(folder: str | os.PathLike[str]) -> list[Path]:
+    """Rebuild the simulation figures (and summary.md when the folder is a case folder)."""
+    folder = Path(folder)
+    if (folder / "run.json").is_file():
+        return report_case(folder)
+    return _simulation_figures(folder)
 
 
 SAME_GAIT = ("robot", "stride", "width", "step_time", "n_ctrl", "n_via")
@@ -738,6 +949,10 @@ def report_dir(out_dir: str | os.PathLike[str]) -> list[Path]:
     written = [path for case_dir in cases for path in report_case(case_dir)]
     if len(cases) > 1 or cases[0] != out_dir:
         written.append(io.write_text(out_dir / "summary.md", sweep_markdown(cases)))
+    if (out_dir / "sweep.json").is_file():  # a study's own files (np_study, library)
+        from jaxwalk.studies import write_study
+
+        written += write_study(out_dir)
     return written
 
 

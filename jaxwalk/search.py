@@ -188,12 +188,20 @@ def global_search(
     settings: S.ALSettings | None = None,
     log=print,
     progress: bool = True,
+    warm_ctrl=None,
 ) -> SearchResult:
-    """Random starts -> guesses -> one vmapped augmented-Lagrangian solve -> float64 assessment."""
+    """Random starts -> guesses -> one vmapped augmented-Lagrangian solve -> float64 assessment.
+
+    ``warm_ctrl`` (M, 12, Np), M <= n_starts, replaces the first M random guesses (warm starts,
+    e.g. a neighbouring gait's optima); the batch keeps its static size n_starts.
+    """
     settings = settings or settings_of(problem.case)
     key = jax.random.PRNGKey(seed)
     t0 = time.perf_counter()
     init_ctrl, n_ok = initial_guesses(problem, key, n_starts, strategy, dtype)
+    if warm_ctrl is not None and len(warm_ctrl):
+        m = min(len(warm_ctrl), n_starts)
+        init_ctrl = init_ctrl.at[:m].set(jnp.asarray(warm_ctrl[:m], init_ctrl.dtype))
     x0 = problem.x_of(init_ctrl)
     log(
         f"  {strategy} guesses: {n_starts} starts ({int(n_ok)} of {3 * n_starts} random pelvis "
@@ -296,6 +304,50 @@ def best_trajectory(problem: P.Problem, ctrl) -> dict:
     }
 
 
+# Config keys a warm-start source may differ in (everything else must match, so that its
+# control points have the same shape and meaning).
+_GAIT_KEYS = ("name", "stride", "width", "step_time", "seed", "n_starts", "warm_starts")
+
+
+def warm_start_source(case: CaseConfig, out: Path) -> tuple[str | None, np.ndarray | None]:
+    """The nearest complete neighbour of ``case`` in the sweep folder ``out`` and its best
+    converged solutions (up to ``case.warm_starts``, cheapest first).
+
+    Neighbours are the case folders whose config differs only in the gait (stride, width, step
+    time), seed and start counts, with at least one converged start; distance is measured in
+    units of 0.1 m of stride, 0.05 m of width and 0.2 s of step time.
+
+    Returns:
+        (case name, ctrl (M, 12, Np)) or (None, None) when there is none.
+    """
+    if case.warm_starts <= 0 or not out.is_dir():
+        return None, None
+    mine = {k: v for k, v in case.to_dict().items() if k not in _GAIT_KEYS}
+    best: tuple[float, str] | None = None
+    for folder in sorted(out.iterdir()):
+        if folder.name == case.name or not io.case_complete(folder):
+            continue
+        run = io.read_json(folder / "run.json")
+        cfg = run.get("config", {})
+        if {k: v for k, v in cfg.items() if k not in _GAIT_KEYS} != mine:
+            continue
+        if not run.get("summary", {}).get("n_converged"):
+            continue
+        d = (
+            abs(cfg["stride"] - case.stride) / 0.1
+            + abs(cfg["width"] - case.width) / 0.05
+            + abs(cfg["step_time"] - case.step_time) / 0.2
+        )
+        if best is None or d < best[0]:
+            best = (d, folder.name)
+    if best is None:
+        return None, None
+    sol = io.read_npz(out / best[1] / "solutions.npz")
+    ok = np.flatnonzero(np.asarray(sol["converged"], bool))
+    order = ok[np.argsort(np.asarray(sol["cost"])[ok])]
+    return best[1], np.asarray(sol["ctrl"])[order[: case.warm_starts]]
+
+
 def _versions() -> dict:
     from importlib.metadata import version
 
@@ -314,6 +366,10 @@ def run_case(
         f"{case.width} m, step {case.step_time} s, Np {case.n_ctrl}, {case.n_via} via points, "
         f"{case.n_starts} starts, init {case.init}, {case.solver.dtype}"
     )
+    source, warm_ctrl = warm_start_source(case, out)
+    n_warm = 0 if warm_ctrl is None else min(len(warm_ctrl), case.n_starts)
+    if n_warm:
+        log(f"  warm start: {n_warm} starts from the best solutions of case {source}")
     r = global_search(
         problem,
         n_starts=case.n_starts,
@@ -322,6 +378,7 @@ def run_case(
         dtype=case.solver.dtype,
         log=log,
         progress=progress,
+        warm_ctrl=warm_ctrl,
     )
     n_conv = int(r.converged.sum())
     best = int(np.nanargmin(np.where(r.converged, r.cost, np.nan))) if n_conv else -1
@@ -329,6 +386,7 @@ def run_case(
         f"  solved in {r.solve_s:.1f} s: {n_conv}/{case.n_starts} converged, "
         f"{int(r.failed.sum())} failed" + (f", best {r.cost[best]:.2f} J" if n_conv else "")
     )
+    origin = np.array(["warm"] * n_warm + [case.init] * (case.n_starts - n_warm))
     folder = out / case.name
     folder.mkdir(parents=True, exist_ok=True)
     # The best start, or if none converged the least infeasible one (marked as not converged).
@@ -349,7 +407,7 @@ def run_case(
         converged=r.converged,
         iterations=np.asarray(r.solver.n_inner),
         init_ctrl=r.init_ctrl,
-        init=np.array([case.init] * case.n_starts),
+        init=origin,
         failed=r.failed,
         fun_evals=np.asarray(r.solver.n_fun_evals),
         outer=np.asarray(r.solver.n_outer),
@@ -395,6 +453,18 @@ def run_case(
             if n_conv
             else None
         ),
+        "warm_start": {
+            "source": source if n_warm else None,
+            "n_warm": n_warm,
+            "n_warm_converged": int(r.converged[:n_warm].sum()),
+            "n_random_converged": int(r.converged[n_warm:].sum()),
+            "best_from": (str(origin[best]) if n_conv else None),
+            "best_random_cost": (
+                float(np.nanmin(np.where(r.converged[n_warm:], r.cost[n_warm:], np.nan)))
+                if r.converged[n_warm:].any()
+                else None
+            ),
+        },
         "n_failed": int(r.failed.sum()),
         "ik_solved": r.n_ik_ok,
         "constraint_margins": margins,
@@ -446,9 +516,21 @@ def _rel(p: Path) -> str:
         return str(p)
 
 
-def run_sweep(cases, out: Path, *, config_path=None) -> int:
-    """Every case not yet complete; Ctrl-C leaves every finished case intact."""
+def run_sweep(cases, out: Path, *, config_path=None, study: str | None = None) -> int:
+    """Every case not yet complete; Ctrl-C leaves every finished case intact.
+
+    ``out/sweep.json`` records the sweep (file, study kind, case names in order) so that
+    ``jaxwalk report`` can rebuild the study's files; the study's files are written at the end.
+    """
     out.mkdir(parents=True, exist_ok=True)
+    io.write_json(
+        out / "sweep.json",
+        {
+            "config_path": _rel(config_path) if config_path is not None else None,
+            "study": study,
+            "cases": [c.name for c in cases],
+        },
+    )
     for case in cases:
         if io.case_complete(out / case.name):
             print(f"case {case.name}: complete in {out / case.name}, skipped")
@@ -458,6 +540,11 @@ def run_sweep(cases, out: Path, *, config_path=None) -> int:
         except (ConfigError, RobotError) as e:
             print(f"jaxwalk sweep: {e}", file=sys.stderr)
             return 2
+    if study is not None:
+        from jaxwalk.studies import write_study
+
+        for path in write_study(out):
+            print(f"wrote {path}")
     return 0
 
 

@@ -315,3 +315,37 @@ def test_robot_rejects_a_contradictory_knee_range(knee_range):
     case = CaseConfig(name="k", constraints=Constraints(knee_range=knee_range))
     with pytest.raises(ConfigError, match="key 'constraints.knee_range' .* contradicts"):
         check_against_robot(case, **BIPED12)
+
+
+def test_grid_expands_to_named_cases(tmp_path):
+    from jaxwalk.config import load_study
+
+    p = tmp_path / "g.toml"
+    p.write_text(
+        'n_starts = 4\n[study]\nkind = "np_study"\n'
+        '[grid]\nname = "np{n_ctrl:02d}_s{seed}"\nn_ctrl = [6, 8]\nseed = [0, 1, 2]\n'
+    )
+    cases = load_sweep(p)
+    assert [c.name for c in cases] == [f"np{n:02d}_s{s}" for n in (6, 8) for s in (0, 1, 2)]
+    assert all(c.n_starts == 4 for c in cases)
+    assert load_study(p) == "np_study"
+
+
+@pytest.mark.parametrize(
+    "grid, message",
+    [
+        ("[grid]\nstride = [0.1]\n", "needs key 'name'"),
+        ('[grid]\nname = "a{stride}"\nfriction = [0.5]\n', "cannot be varied"),
+        ('[grid]\nname = "a{stride}"\nstride = []\n', "non-empty list"),
+        ('[grid]\nname = "a{step_time}"\nstride = [0.1]\n', "not a format string"),
+        ('[grid]\nname = "a{n_ctrl}"\nn_ctrl = [4]\n', "grid.n_ctrl"),
+        ('[grid]\nname = "a"\nstride = [0.1, 0.2]\n', "already used"),
+        ('[study]\nkind = "nope"\n', "study.kind"),
+    ],
+)
+def test_bad_grid_or_study_names_the_key(tmp_path, grid, message):
+    p = tmp_path / "bad.toml"
+    p.write_text(grid)
+    with pytest.raises(ConfigError, match=message) as e:
+        load_sweep(p)
+    assert str(p) in str(e.value)

@@ -124,3 +124,33 @@ def test_recheck_of_the_saved_case_passes_at_the_via_points(small_run):
 def test_fixed_end_mode_is_rejected_with_its_key():
     with pytest.raises(ConfigError, match="'periodic'"):
         search.prepare(dataclasses.replace(SMALL, periodic=False))
+
+
+def test_warm_start_source_picks_the_nearest_converged_gait(tmp_path):
+    import dataclasses
+
+    from jaxwalk import io
+    from jaxwalk.config import CaseConfig
+    from jaxwalk.search import warm_start_source
+
+    me = CaseConfig(name="me", stride=0.25, step_time=0.8, warm_starts=2)
+
+    def write(name, n_conv, **gait):
+        c = dataclasses.replace(me, name=name, warm_starts=0, **gait)
+        d = tmp_path / name
+        d.mkdir()
+        cost = np.array([3.0, 1.0, 2.0, np.nan])
+        ctrl = np.arange(4)[:, None, None] * np.ones((4, 12, c.n_ctrl))
+        conv = np.array([True, True, n_conv > 2, False])
+        io.write_npz(d / "solutions.npz", ctrl=ctrl, cost=cost, converged=conv)
+        io.write_npz(d / "best.npz", ctrl=ctrl[1])
+        io.write_json(d / "run.json", {"config": c.to_dict(), "summary": {"n_converged": n_conv}})
+
+    write("near_failed", 0, stride=0.26)  # nearest, but nothing converged
+    write("near", 3, stride=0.20)
+    write("far", 3, stride=0.40)
+    write("other_np", 3, stride=0.25, n_ctrl=10)  # a different problem: never a source
+    name, ctrl = warm_start_source(me, tmp_path)
+    assert name == "near"
+    np.testing.assert_array_equal(ctrl[:, 0, 0], [1.0, 2.0])  # cheapest converged first
+    assert warm_start_source(dataclasses.replace(me, warm_starts=0), tmp_path) == (None, None)

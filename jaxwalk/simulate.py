@@ -1,0 +1,809 @@
+"""Closed-loop execution of a planned step in MuJoCo (paper Sections V and VI-B).
+
+The robot stands on a floor with contacts (MuJoCo C through the Python bindings) and walks N steps
+by chaining the planned step and its left/right mirror image. Each control tick (one physics step):
+
+1. the references of the current step (COM, swing-sole pose and twist, pelvis orientation, ZMP,
+   feed-forward torques) are read off the plan, mirrored on odd steps and moved to the step's
+   footprint; across a support change the desired ZMP is blended quickly (``zmp_blend``) from
+   the old step's last value to the new step's, as in Section V;
+2. the ZMP is measured from the simulated contact forces of both soles (force-sensor noise
+   added), the COM from the simulated bodies;
+3. the balance controller of eq. 20 modifies the COM velocity,
+   ``xc_dot = xd_dot - k_p (p_d - p) + k_c (x_d - x)`` (horizontal components);
+4. a closed-loop inverse kinematics on the nominal model tracks the stance sole (held on its
+   footprint), the modified COM, the swing-sole pose and the pelvis orientation, giving joint
+   references q_d, qd_d;
+5. joint position servos with the planned torques as feed-forward,
+   ``tau = tau_ff + K_p (q_d - q) + K_d (qd_d - qd)``, clipped to the torque limits. The damping
+   part is MuJoCo joint damping, integrated implicitly (``implicitfast``), so stiff gains stay
+   stable at the 0.5 ms step.
+
+Model errors (each a setting of ``ModelErrors``): link masses and inertias scaled by random
+factors, elastic joints between motor and link (a motor inertia on a spring; the servo then acts
+on the motor, with the usual spring-deflection feed-forward ``theta_d = q_d + tau_ff / K``),
+force-sensor noise, and a push on the pelvis.
+
+The energy actually spent is eq. 5 on the simulated joint torques and velocities, step by step
+(``positive_work``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from jaxwalk.robot import Robot
+
+__all__ = [
+    "Gains",
+    "ModelErrors",
+    "SimResult",
+    "SimSettings",
+    "Reference",
+    "positive_work",
+    "sim_model",
+    "simulate",
+]
+
+G = 9.81
+_S = np.diag([1.0, -1.0, 1.0])  # the left/right mirror (reflection of y)
+
+
+@dataclasses.dataclass(frozen=True)
+class Gains:
+    """Controller gains.
+
+    Attributes:
+        servo_kp: joint position gain, N m/rad.
+        servo_kd: joint velocity gain, N m s/rad.
+        k_p: ZMP gain of eq. 20, 1/s.
+        k_c: COM gain of eq. 20, 1/s (stable for k_c > k_p > 0 on the linear inverted pendulum).
+        clik: closed-loop IK error gain, 1/s.
+        zmp_blend: duration of the desired-ZMP interpolation after a support change, s.
+        balance: False turns eq. 20 off (x_c = x_d): plain joint tracking with feed-forward.
+    """
+
+    servo_kp: float = 1500.0
+    servo_kd: float = 40.0
+    k_p: float = 2.0
+    k_c: float = 6.0
+    clik: float = 100.0
+    zmp_blend: float = 0.03
+    balance: bool = True
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelErrors:
+    """What the simulated robot gets wrong relative to the planning model.
+
+    Attributes:
+        mass: each link's mass is scaled by a factor drawn uniformly from 1 +- mass.
+        inertia: each link's rotational inertia is scaled by a factor from 1 +- inertia.
+        joint_stiffness: elastic joints between motor and link, N m/rad; 0: rigid joints.
+        joint_damping: damping of the elastic element, N m s/rad.
+        force_noise: standard deviation of the force-sensor noise per force component, N.
+        torque_noise: standard deviation per sensor torque component, N m.
+        push: horizontal force on the pelvis, N (x, y).
+        push_time: when the push starts, s from the start of the walk.
+        push_duration: how long it lasts, s.
+    """
+
+    mass: float = 0.0
+    inertia: float = 0.0
+    joint_stiffness: float = 0.0
+    joint_damping: float = 2.0
+    force_noise: float = 0.0
+    torque_noise: float = 0.0
+    push: tuple[float, float] = (0.0, 0.0)
+    push_time: float = 0.0
+    push_duration: float = 0.1
+
+
+DEFAULT_ERRORS = ModelErrors(
+    mass=0.10, inertia=0.10, joint_stiffness=10000.0, force_noise=2.0, torque_noise=0.2
+)
+"""The default perturbed trial: +-10% masses and inertias, elastic joints of 10^4 N m/rad (in
+the range of harmonic drives with torque sensors), 2 N / 0.2 N m force-sensor noise."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SimSettings:
+    """One closed-loop execution.
+
+    Attributes:
+        steps: steps to walk.
+        timestep: physics and control step, s.
+        gains: controller gains.
+        errors: model errors of this execution.
+        seed: seed of the random model errors and sensor noise.
+        fall_height: the walk counts as fallen when the pelvis drops below this fraction of its
+            starting height, or tilts more than ``fall_tilt`` rad.
+        fall_tilt: see ``fall_height``.
+        record_every: keep every n-th tick in the recorded arrays.
+    """
+
+    steps: int = 10
+    timestep: float = 0.0005
+    gains: Gains = Gains()
+    errors: ModelErrors = ModelErrors()
+    seed: int = 0
+    fall_height: float = 0.75
+    fall_tilt: float = 0.6
+    record_every: int = 4
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+# --- the plan as references -------------------------------------------------------------------
+
+
+def _mirror_qpos(robot: Robot, qpos: np.ndarray) -> np.ndarray:
+    """Left/right mirror of whole-model qpos (..., nq): base y and roll/yaw flip, legs swap."""
+    out = np.array(qpos, dtype=float)
+    out[..., 1] *= -1.0
+    out[..., 4] *= -1.0  # quaternion (w, x, y, z) of S R S: x and z flip
+    out[..., 6] *= -1.0
+    out[..., robot.leg_qpos] = robot.mirror(np.asarray(qpos)[..., robot.leg_qpos])
+    return out
+
+
+def _mirror_qvel(robot: Robot, qvel: np.ndarray) -> np.ndarray:
+    """Mirror of whole-model qvel (..., nv): linear y flips, angular (local) x and z flip."""
+    out = np.array(qvel, dtype=float)
+    out[..., 1] *= -1.0
+    out[..., 3] *= -1.0
+    out[..., 5] *= -1.0
+    out[..., robot.leg_dofs] = robot.mirror(np.asarray(qvel)[..., robot.leg_dofs])
+    return out
+
+
+def _mirror_rot(r: np.ndarray) -> np.ndarray:
+    return _S @ r @ _S
+
+
+def _mirror_ang(w: np.ndarray) -> np.ndarray:
+    return w * np.array([-1.0, 1.0, -1.0])
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Reference:
+    """The plan of one step, left stance, as task-space references (K samples).
+
+    Odd steps use the mirror image (``step``). World frame of the plan: stance sole at the origin.
+
+    Attributes:
+        t: (K,) s. qpos: (K, nq). qvel: (K, nv). tau: (K, 12) feed-forward, N m.
+        com, com_vel: (K, 3) m, m/s. zmp: (K, 2) m, in the stance sole frame (= plan world).
+        swing_pos: (K, 3). swing_rot: (K, 3, 3). swing_vel: (K, 6) linear then angular, world.
+        pelvis_rot: (K, 3, 3). pelvis_omega: (K, 3) world.
+        stride, width, step_time: the gait, m, m, s.
+    """
+
+    t: np.ndarray
+    qpos: np.ndarray
+    qvel: np.ndarray
+    tau: np.ndarray
+    com: np.ndarray
+    com_vel: np.ndarray
+    zmp: np.ndarray
+    swing_pos: np.ndarray
+    swing_rot: np.ndarray
+    swing_vel: np.ndarray
+    pelvis_rot: np.ndarray
+    pelvis_omega: np.ndarray
+    stride: float
+    width: float
+    step_time: float
+
+    @classmethod
+    def from_plan(cls, robot: Robot, plan: dict, stride: float, width: float) -> Reference:
+        """Task-space references of a best.npz-like plan, by MuJoCo C forward kinematics."""
+        m = robot.mj_model
+        d = mujoco.MjData(m)
+        qpos, qvel = np.asarray(plan["qpos"], float), np.asarray(plan["qvel"], float)
+        k = len(qpos)
+        site = _site_of(robot, "right")
+        out = {n: [] for n in ("com", "cv", "sp", "sr", "sv", "pr", "pw")}
+        jc = np.zeros((3, m.nv))
+        jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        for i in range(k):
+            d.qpos[:] = qpos[i]
+            d.qvel[:] = qvel[i]
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            mujoco.mj_jacSubtreeCom(m, d, jc, robot.root_body)
+            out["com"].append(d.subtree_com[robot.root_body].copy())
+            out["cv"].append(jc @ qvel[i])
+            mujoco.mj_jacSite(m, d, jp, jr, site)
+            out["sp"].append(d.site_xpos[site].copy())
+            out["sr"].append(d.site_xmat[site].reshape(3, 3).copy())
+            out["sv"].append(np.concatenate([jp @ qvel[i], jr @ qvel[i]]))
+            mujoco.mj_jacBody(m, d, jp, jr, robot.root_body)
+            out["pr"].append(d.xmat[robot.root_body].reshape(3, 3).copy())
+            out["pw"].append(jr @ qvel[i])
+        t = np.asarray(plan["t"], float)
+        return cls(
+            t=t,
+            qpos=qpos,
+            qvel=qvel,
+            tau=np.asarray(plan["tau"], float),
+            com=np.array(out["com"]),
+            com_vel=np.array(out["cv"]),
+            zmp=np.asarray(plan["zmp"], float),
+            swing_pos=np.array(out["sp"]),
+            swing_rot=np.array(out["sr"]),
+            swing_vel=np.array(out["sv"]),
+            pelvis_rot=np.array(out["pr"]),
+            pelvis_omega=np.array(out["pw"]),
+            stride=float(stride),
+            width=float(width),
+            step_time=float(t[-1]),
+        )
+
+    def offset(self, step: int) -> np.ndarray:
+        """World position of step ``step``'s stance sole: (step * stride, -width on odd, 0)."""
+        return np.array([step * self.stride, -self.width * (step % 2), 0.0])
+
+    def at(
+        self, robot: Robot, step: int, s: float, anchor: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
+        """References at time ``s`` into step ``step``, in the world (linear interpolation),
+        for a stance sole at ``anchor`` (3,) (default: the planned footprint ``offset(step)``)."""
+        s = min(max(s, 0.0), self.step_time)
+        i = int(min(np.searchsorted(self.t, s, side="right") - 1, len(self.t) - 2))
+        a = (s - self.t[i]) / (self.t[i + 1] - self.t[i])
+
+        def lerp(x):
+            return (1.0 - a) * x[i] + a * x[i + 1]
+
+        r = {
+            "com": lerp(self.com),
+            "com_vel": lerp(self.com_vel),
+            "zmp": np.append(lerp(self.zmp), 0.0),
+            "swing_pos": lerp(self.swing_pos),
+            "swing_rot": _orthonormal(lerp(self.swing_rot)),
+            "swing_vel": lerp(self.swing_vel),
+            "pelvis_rot": _orthonormal(lerp(self.pelvis_rot)),
+            "pelvis_omega": lerp(self.pelvis_omega),
+            "tau": lerp(self.tau),
+            "q": lerp(self.qpos[:, robot.leg_qpos]),
+        }
+        if step % 2:
+            for key in ("com", "com_vel", "zmp", "swing_pos"):
+                r[key] = _S @ r[key]
+            r["swing_vel"] = np.concatenate(
+                [_S @ r["swing_vel"][:3], _mirror_ang(r["swing_vel"][3:])]
+            )
+            r["swing_rot"] = _mirror_rot(r["swing_rot"])
+            r["pelvis_rot"] = _mirror_rot(r["pelvis_rot"])
+            r["pelvis_omega"] = _mirror_ang(r["pelvis_omega"])
+            r["tau"] = robot.mirror(r["tau"])
+            r["q"] = robot.mirror(r["q"])
+        o = self.offset(step) if anchor is None else anchor
+        for key in ("com", "zmp", "swing_pos"):
+            r[key] = r[key] + o
+        return r
+
+
+def _orthonormal(r: np.ndarray) -> np.ndarray:
+    u, _, vt = np.linalg.svd(r)
+    return u @ vt
+
+
+def _site_of(robot: Robot, side: str) -> int:
+    m = robot.mj_model
+    return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, robot.sole[side].name)
+
+
+# --- the simulated robot ----------------------------------------------------------------------
+
+
+def sim_model(robot: Robot, errors: ModelErrors, rng: np.random.Generator, gains: Gains):
+    """The simulation model: the robot's MJCF plus a floor, perturbed by ``errors``.
+
+    Returns:
+        (mujoco.MjModel, {"mass_factor": (nbody,), "inertia_factor": (nbody,)}).
+    """
+    spec = mujoco.MjSpec.from_file(str(robot.mjcf_path))
+    floor = spec.worldbody.add_geom()
+    floor.name = "jaxwalk_floor"
+    floor.type = mujoco.mjtGeom.mjGEOM_PLANE
+    floor.size = [0.0, 0.0, 0.05]
+    floor.contype = 1
+    floor.conaffinity = 1
+    floor.friction = [1.0, 0.005, 0.0001]
+    floor.rgba = [0.85, 0.85, 0.8, 1.0]
+    floor.solref = [0.005, 1.0]
+    nb = len(spec.bodies)
+    mass_f = np.ones(nb)
+    inertia_f = np.ones(nb)
+    if errors.mass:
+        mass_f[1:] = 1.0 + rng.uniform(-errors.mass, errors.mass, nb - 1)
+    if errors.inertia:
+        inertia_f[1:] = 1.0 + rng.uniform(-errors.inertia, errors.inertia, nb - 1)
+    m = spec.compile()
+    # Scaled on the compiled model, then mj_setConst: derived constants such as the subtree
+    # masses (which the COM computation divides by) must follow the new masses.
+    m.body_mass[:] = m.body_mass * mass_f
+    m.body_inertia[:] = m.body_inertia * inertia_f[:, None]
+    mujoco.mj_setConst(m, mujoco.MjData(m))
+    m.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    # Actuators: plain torque inputs; limits are applied by the controller.
+    m.actuator_ctrllimited[:] = 0
+    m.actuator_forcelimited[:] = 0
+    return m, {"mass_factor": mass_f, "inertia_factor": inertia_f}
+
+
+def _actuator_of_dof(robot: Robot, m: mujoco.MjModel) -> np.ndarray:
+    """Actuator index driving each leg joint, in leg order (motor actuators on the joints)."""
+    out = np.full(12, -1)
+    for a in range(m.nu):
+        j = m.actuator_trnid[a, 0]
+        if m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT:
+            dof = m.jnt_dofadr[j]
+            hit = np.flatnonzero(robot.leg_dofs == dof)
+            if hit.size:
+                out[hit[0]] = a
+    return out
+
+
+def positive_work(tau: np.ndarray, qvel: np.ndarray, dt: float | np.ndarray) -> float:
+    """Eq. 5 on sampled torques and velocities: sum over joints of the integral of
+    max(qvel * tau, 0), by the rectangle rule (samples held for ``dt``).
+
+    Args:
+        tau: (T, n) N m. qvel: (T, n) rad/s. dt: s, a scalar or (T,) per-sample durations.
+
+    Returns:
+        Positive work, J.
+    """
+    p = np.maximum(np.asarray(tau) * np.asarray(qvel), 0.0).sum(-1)
+    return float(np.sum(p * dt))
+
+
+def _foot_wrench(m, d, geom_ids: set[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Total contact force (3,) and moment about the world origin (3,) on a set of geoms."""
+    f6 = np.zeros(6)
+    force = np.zeros(3)
+    moment = np.zeros(3)
+    for i in range(d.ncon):
+        c = d.contact[i]
+        if c.geom1 in geom_ids or c.geom2 in geom_ids:
+            mujoco.mj_contactForce(m, d, i, f6)
+            frame = c.frame.reshape(3, 3)  # rows: normal, tangent 1, tangent 2
+            f = frame.T @ f6[:3]  # on geom2, from geom1
+            if c.geom1 in geom_ids:
+                f = -f
+            force += f
+            moment += np.cross(c.pos, f)
+    return force, moment
+
+
+@dataclasses.dataclass
+class SimResult:
+    """One execution.
+
+    Attributes:
+        fell: whether the robot fell; fell_time: when, s (None if it did not).
+        steps_completed: whole steps walked before the end or the fall.
+        cost_per_step: (steps_completed,) executed positive work per step, J (link torques).
+        motor_cost_per_step: the same for the motor torques and speeds (elastic joints only).
+        arrays: recorded time series (time, qpos, qvel, tau, zmp, zmp_ref, com, com_ref, com_cmd).
+        zmp_rms, zmp_max: ZMP tracking error over the walk, m. com_rms: COM error, m.
+        advance: pelvis x travelled per completed step, m. placement_error: largest distance
+            of a landed stance sole from its planned footprint, m.
+        factors: the sampled model-error factors.
+    """
+
+    fell: bool
+    fell_time: float | None
+    steps_completed: int
+    cost_per_step: list
+    motor_cost_per_step: list
+    arrays: dict
+    zmp_rms: float
+    zmp_max: float
+    com_rms: float
+    advance: float | None
+    placement_error: float | None
+    factors: dict
+
+
+def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()) -> SimResult:
+    """Walk ``settings.steps`` steps of the plan ``ref`` in closed loop (module docstring)."""
+    rng = np.random.default_rng(settings.seed)
+    g, e = settings.gains, settings.errors
+    m, factors = sim_model(robot, e, rng, g)
+    dt = settings.timestep
+    m.opt.timestep = dt
+    d = mujoco.MjData(m)
+    nominal = robot.mj_model
+    kin = mujoco.MjData(nominal)  # the controller's model of the robot: nominal parameters
+    legq, legv = robot.leg_qpos, robot.leg_dofs
+    cols = np.concatenate([np.arange(6), legv])  # free + leg dofs (locked joints stay put)
+    act = _actuator_of_dof(robot, m)
+    if (act < 0).any():
+        raise ValueError(f"{robot.mjcf_path}: every leg joint needs a motor actuator")
+    lo, hi = robot.torque_limit[:, 0], robot.torque_limit[:, 1]
+    elastic = e.joint_stiffness > 0
+    armature = m.dof_armature[legv].copy()
+    if elastic:
+        m.dof_armature[legv] = 0.1 * armature  # the rotor sits on the motor side of the spring
+        motor_inertia = 0.9 * armature
+        m.dof_damping[legv] = e.joint_damping
+    else:
+        m.dof_damping[legv] = g.servo_kd  # implicit in implicitfast: stiff gains stay stable
+    sole_geoms = {side: _geoms_of(m, robot.sole[side].body) for side in ("left", "right")}
+    site = {side: _site_of(robot, side) for side in ("left", "right")}
+
+    # Start on the plan's own initial state.
+    d.qpos[:] = ref.qpos[0]
+    d.qvel[:] = ref.qvel[0]
+    kin.qpos[:] = ref.qpos[0]
+    mujoco.mj_forward(m, d)
+    z0 = d.xpos[robot.root_body, 2]
+    x0 = d.xpos[robot.root_body, 0]
+    theta = d.qpos[legq].copy()
+    theta_dot = d.qvel[legv].copy()
+    if elastic:
+        theta = theta + ref.tau[0] / e.joint_stiffness
+    xc = ref.com[0].copy()
+    pelvis_body = robot.root_body
+    jp, jr = np.zeros((3, nominal.nv)), np.zeros((3, nominal.nv))
+    jc = np.zeros((3, nominal.nv))
+    push = np.array([*e.push, 0.0])
+
+    n_ticks = int(round(settings.steps * ref.step_time / dt))
+    ticks_per_step = int(round(ref.step_time / dt))
+    rec = {
+        k: []
+        for k in ("time", "qpos", "qvel", "tau", "zmp", "zmp_ref", "com", "com_ref", "com_cmd")
+    }
+    work = np.zeros(settings.steps)
+    motor_work = np.zeros(settings.steps)
+    zmp_err, com_err = [], []
+    placement = []
+    fell_time = None
+    prev_zmp_end = None
+    anchor = ref.offset(0)
+    for n in range(n_ticks):
+        t = n * dt
+        k, s = divmod(n, ticks_per_step)
+        s = s * dt
+        stance, swing = ("left", "right") if k % 2 == 0 else ("right", "left")
+        if s == 0.0 and k > 0:
+            # Support change: the new step is planned from where the foot really landed, so
+            # placement errors do not accumulate; the controller's model and the commanded COM
+            # move with it, so nothing jumps.
+            expected = anchor + ref.offset(k) - ref.offset(k - 1)
+            landed = np.array([*d.site_xpos[site[stance]][:2], 0.0])
+            placement.append(float(np.linalg.norm(landed[:2] - expected[:2])))
+            prev_zmp_end = ref.at(robot, k - 1, ref.step_time, anchor)["zmp"]
+            delta = landed - expected
+            kin.qpos[:2] += delta[:2]
+            xc[:2] += delta[:2]
+            prev_zmp_end = prev_zmp_end + delta
+            anchor = landed
+        r = ref.at(robot, k, s, anchor)
+        p_d = r["zmp"]
+        if prev_zmp_end is not None and s < g.zmp_blend:
+            a = s / g.zmp_blend
+            p_d = (1.0 - a) * prev_zmp_end + a * p_d
+
+        # Measured ZMP from the contact forces on both soles (what the foot sensors see).
+        force = np.zeros(3)
+        moment = np.zeros(3)
+        for side in ("left", "right"):
+            f, mo = _foot_wrench(m, d, sole_geoms[side])
+            if e.force_noise or e.torque_noise:
+                if f[2] > 1.0:
+                    sp = d.site_xpos[site[side]]
+                    df = rng.normal(0.0, e.force_noise, 3)
+                    dm = rng.normal(0.0, e.torque_noise, 3)
+                    f = f + df
+                    mo = mo + np.cross(sp, df) + dm
+            force += f
+            moment += mo
+        if force[2] > 1e-3 * robot.mass * G:
+            p = np.array([-moment[1] / force[2], moment[0] / force[2], 0.0])
+        else:
+            p = p_d.copy()  # airborne: nothing to feed back
+        com = d.subtree_com[robot.root_body].copy()
+
+        # Eq. 20 on the horizontal COM.
+        xc_dot = r["com_vel"].copy()
+        if g.balance:
+            xc_dot[:2] += -g.k_p * (p_d[:2] - p[:2]) + g.k_c * (r["com"][:2] - com[:2])
+        xc[:2] += dt * xc_dot[:2]
+        xc[2] = r["com"][2]
+
+        # Closed-loop IK on the nominal model.
+        mujoco.mj_kinematics(nominal, kin)
+        mujoco.mj_comPos(nominal, kin)
+        rows, rhs = [], []
+        foot = anchor
+        for side, pos_d, rot_d, vel_d in (
+            (stance, foot, np.eye(3), np.zeros(6)),
+            (swing, r["swing_pos"], r["swing_rot"], r["swing_vel"]),
+        ):
+            sid = site[side]
+            mujoco.mj_jacSite(nominal, kin, jp, jr, sid)
+            rot = kin.site_xmat[sid].reshape(3, 3)
+            rows += [jp[:, cols].copy(), jr[:, cols].copy()]
+            rhs += [
+                vel_d[:3] + g.clik * (pos_d - kin.site_xpos[sid]),
+                vel_d[3:] + g.clik * _rot_err(rot_d, rot),
+            ]
+        mujoco.mj_jacSubtreeCom(nominal, kin, jc, robot.root_body)
+        rows.append(jc[:, cols].copy())
+        rhs.append(xc_dot + g.clik * (xc - kin.subtree_com[robot.root_body]))
+        mujoco.mj_jacBody(nominal, kin, jp, jr, pelvis_body)
+        rows.append(jr[:, cols].copy())
+        rhs.append(
+            r["pelvis_omega"]
+            + g.clik * _rot_err(r["pelvis_rot"], kin.xmat[pelvis_body].reshape(3, 3))
+        )
+        jac = np.vstack(rows)
+        v = np.concatenate(rhs)
+        qdot = np.linalg.solve(jac.T @ jac + 1e-8 * np.eye(len(cols)), jac.T @ v)
+        full = np.zeros(nominal.nv)
+        full[cols] = qdot
+        mujoco.mj_integratePos(nominal, kin.qpos, full, dt)
+        q_d, qd_d = kin.qpos[legq].copy(), qdot[6:]
+
+        # Joint servos with the planned torques as feed-forward.
+        q, qd = d.qpos[legq], d.qvel[legv]
+        if elastic:
+            kj, dj = e.joint_stiffness, e.joint_damping
+            th_d = q_d + r["tau"] / kj
+            # Motor on the spring, B th'' = tau_m - K (th - q) - D (th' - qd), with the servo
+            # tau_m = tau_ff + Kp (th_d - th) + Kd (qd_d - th'): implicit Euler in the motor
+            # state (the link state held), so a stiff spring and servo stay stable.
+            free = r["tau"] + g.servo_kp * (th_d - theta) + g.servo_kd * qd_d
+            free = free - kj * (theta - q) + dj * qd
+            stiff = dt * (g.servo_kp + kj) + g.servo_kd + dj
+            theta_dot = (motor_inertia * theta_dot + dt * free) / (motor_inertia + dt * stiff)
+            theta = theta + dt * theta_dot
+            tau_m = r["tau"] + g.servo_kp * (th_d - theta) + g.servo_kd * (qd_d - theta_dot)
+            tau_m = np.clip(tau_m, lo, hi)
+            d.ctrl[act] = kj * (theta - q) + dj * theta_dot  # -dj * qd is joint damping
+            applied = kj * (theta - q) + dj * (theta_dot - qd)  # what the link feels this step
+            motor_work[k] += positive_work(tau_m[None], theta_dot[None], dt)
+        else:
+            want = r["tau"] + g.servo_kp * (q_d - q) + g.servo_kd * (qd_d - qd)
+            want = np.clip(want, lo, hi)
+            d.ctrl[act] = want + g.servo_kd * qd  # joint damping adds -kd * qd
+            applied = want
+        work[k] += positive_work(applied[None], qd[None], dt)
+        if e.push[0] or e.push[1]:
+            on = e.push_time <= t < e.push_time + e.push_duration
+            d.xfrc_applied[robot.root_body, :3] = push if on else 0.0
+
+        zmp_err.append(np.linalg.norm(p[:2] - p_d[:2]))
+        com_err.append(np.linalg.norm(com[:2] - r["com"][:2]))
+        if n % settings.record_every == 0:
+            for key, val in (
+                ("time", t),
+                ("qpos", d.qpos.copy()),
+                ("qvel", d.qvel.copy()),
+                ("tau", applied.copy()),
+                ("zmp", p[:2].copy()),
+                ("zmp_ref", p_d[:2].copy()),
+                ("com", com),
+                ("com_ref", r["com"].copy()),
+                ("com_cmd", xc.copy()),
+            ):
+                rec[key].append(val)
+
+        mujoco.mj_step(m, d)
+        up = d.xmat[robot.root_body].reshape(3, 3)[2, 2]
+        if (
+            not np.all(np.isfinite(d.qpos))
+            or d.xpos[robot.root_body, 2] < settings.fall_height * z0
+            or math.acos(min(1.0, max(-1.0, up))) > settings.fall_tilt
+        ):
+            fell_time = (n + 1) * dt
+            break
+    done = (n + 1) // ticks_per_step if fell_time is None else int(fell_time // ref.step_time)
+    arrays = {k: np.asarray(v, float) for k, v in rec.items()}
+    adv = (
+        float((d.xpos[robot.root_body, 0] - x0) / done)
+        if done and np.isfinite(d.xpos[robot.root_body, 0])
+        else None
+    )
+    return SimResult(
+        fell=fell_time is not None,
+        fell_time=fell_time,
+        steps_completed=int(done),
+        cost_per_step=[float(w) for w in work[:done]],
+        motor_cost_per_step=[float(w) for w in motor_work[:done]] if elastic else [],
+        arrays=arrays,
+        zmp_rms=float(np.sqrt(np.mean(np.square(zmp_err)))) if zmp_err else float("nan"),
+        zmp_max=float(np.max(zmp_err)) if zmp_err else float("nan"),
+        com_rms=float(np.sqrt(np.mean(np.square(com_err)))) if com_err else float("nan"),
+        advance=adv,
+        placement_error=float(max(placement[:done])) if placement[:done] else None,
+        factors={k: v.tolist() for k, v in factors.items()},
+    )
+
+
+def _rot_err(target: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """World rotation vector (small-angle) taking ``rot`` to ``target``."""
+    e = target @ rot.T
+    return 0.5 * np.array([e[2, 1] - e[1, 2], e[0, 2] - e[2, 0], e[1, 0] - e[0, 1]])
+
+
+def _geoms_of(m: mujoco.MjModel, body: int) -> set[int]:
+    return {i for i in range(m.ngeom) if m.geom_bodyid[i] == body and m.geom_contype[i]}
+
+
+def load_plan(case_dir: str | Path) -> tuple[dict, dict]:
+    """best.npz and run.json of a case folder; FileNotFoundError naming the missing file."""
+    from jaxwalk import io
+
+    case_dir = Path(case_dir)
+    if not case_dir.is_dir():
+        raise FileNotFoundError(f"{case_dir}: no such case folder")
+    for name in ("run.json", "best.npz"):
+        if not (case_dir / name).is_file():
+            raise FileNotFoundError(
+                f"{case_dir}: missing {name} (run `jaxwalk sweep` for this case first)"
+            )
+    return io.read_npz(case_dir / "best.npz"), io.read_json(case_dir / "run.json")
+
+
+# --- the commands: jaxwalk simulate / jaxwalk baseline ----------------------------------------
+
+TRIAL_SEED = 1000  # trial i draws its model errors from seed TRIAL_SEED + i (same for baseline)
+
+
+def _summary(res: SimResult, planned: float) -> dict[str, Any]:
+    cost = np.asarray(res.cost_per_step, float)
+    return {
+        "steps_completed": res.steps_completed,
+        "fell": res.fell,
+        "fell_time": res.fell_time,
+        "executed_cost_per_step": res.cost_per_step,
+        "executed_cost_mean": float(cost.mean()) if cost.size else None,
+        "relative_cost_error": float(cost.mean() / planned - 1.0) if cost.size else None,
+        "motor_cost_per_step": res.motor_cost_per_step,
+        "zmp_tracking_error": {"rms": res.zmp_rms, "max": res.zmp_max, "unit": "m"},
+        "com_tracking_error": {"rms": res.com_rms, "unit": "m"},
+        "advance_per_step": res.advance,
+        "placement_error_max": res.placement_error,
+        "model_error_factors": res.factors,
+    }
+
+
+def execute(
+    robot: Robot,
+    plan: dict,
+    stride: float,
+    width: float,
+    *,
+    steps: int = 10,
+    trials: int = 0,
+    errors: ModelErrors = DEFAULT_ERRORS,
+    gains: Gains = Gains(),
+    log=print,
+) -> tuple[dict[str, Any], SimResult]:
+    """A nominal execution (no model errors) and ``trials`` perturbed ones of one plan.
+
+    Returns:
+        (the sim.json content without the file-level keys, the nominal SimResult).
+    """
+    import time
+
+    ref = Reference.from_plan(robot, plan, stride, width)
+    planned = float(plan["cost"])
+    t0 = time.perf_counter()
+    nominal = simulate(robot, ref, SimSettings(steps=steps, gains=gains))
+    log(
+        f"  nominal: {nominal.steps_completed}/{steps} steps"
+        + (f", fell at {nominal.fell_time:.3f} s" if nominal.fell else "")
+        + (
+            f", {np.mean(nominal.cost_per_step):.2f} J/step executed vs {planned:.2f} J planned"
+            if nominal.cost_per_step
+            else ""
+        )
+    )
+    out = {"planned_cost": planned, **_summary(nominal, planned)}
+    rows = []
+    for i in range(trials):
+        r = simulate(
+            robot,
+            ref,
+            SimSettings(steps=steps, gains=gains, errors=errors, seed=TRIAL_SEED + i),
+        )
+        rows.append({"seed": TRIAL_SEED + i, **_summary(r, planned)})
+        log(
+            f"  trial {i + 1}/{trials}: {r.steps_completed}/{steps} steps"
+            + (f", fell at {r.fell_time:.3f} s" if r.fell else "")
+            + (f", {np.mean(r.cost_per_step):.2f} J/step" if r.cost_per_step else "")
+        )
+    costs = [c for row in rows for c in row["executed_cost_per_step"]]
+    out["trials"] = rows
+    out["trials_summary"] = {
+        "n": trials,
+        "n_fell": int(sum(row["fell"] for row in rows)),
+        "n_walked_all_steps": int(sum(row["steps_completed"] == steps for row in rows)),
+        "cost_per_step_median": float(np.median(costs)) if costs else None,
+        "cost_per_step_min": float(np.min(costs)) if costs else None,
+        "cost_per_step_max": float(np.max(costs)) if costs else None,
+        "relative_cost_error_median": float(np.median(costs) / planned - 1.0) if costs else None,
+    }
+    out["settings"] = {
+        "steps": steps,
+        "timestep": SimSettings().timestep,
+        "gains": dataclasses.asdict(gains),
+        "trial_errors": dataclasses.asdict(errors),
+        "trial_seeds": [TRIAL_SEED + i for i in range(trials)],
+    }
+    out["wall_s"] = time.perf_counter() - t0
+    return out, nominal
+
+
+def render_filmstrip(
+    robot: Robot, qpos: np.ndarray, times: np.ndarray, path, *, frames: int = 8, window: float = 1.6
+):
+    """A filmstrip of the walking robot (Fig. 1) by MuJoCo's offscreen renderer.
+
+    Needs an offscreen OpenGL (``MUJOCO_GL=egl`` with libegl1 and libgl1 on Linux); raises
+    RuntimeError with the reason when there is none.
+    """
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from jaxwalk import io
+
+    m, _ = sim_model(robot, ModelErrors(), np.random.default_rng(0), Gains())
+    d = mujoco.MjData(m)
+    try:
+        renderer = mujoco.Renderer(m, 360, 260)
+    except Exception as e:  # no display and no offscreen GL
+        raise RuntimeError(
+            f"offscreen rendering is not available ({e!r}); set MUJOCO_GL=egl"
+        ) from e
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.distance, cam.azimuth, cam.elevation = 2.6, 100.0, -8.0
+    # Two steps out of the middle of the walk, seen from the side by a camera that stays put.
+    times = np.asarray(times)
+    t_mid = times[-1] / 2.0
+    span = (times >= t_mid - window / 2) & (times <= t_mid + window / 2)
+    idx = np.flatnonzero(span) if span.any() else np.arange(len(times))
+    pick = idx[np.linspace(0, len(idx) - 1, frames).round().astype(int)]
+    images = []
+    try:
+        d.qpos[:] = qpos[pick[len(pick) // 2]]
+        mujoco.mj_forward(m, d)
+        cam.lookat[:] = [d.qpos[0], d.qpos[1], 0.5]
+        for i in pick:
+            d.qpos[:] = qpos[i]
+            mujoco.mj_forward(m, d)
+            renderer.update_scene(d, camera=cam)
+            images.append(renderer.render().copy())
+    finally:
+        renderer.close()
+    fig, axes = plt.subplots(1, frames, figsize=(1.7 * frames, 2.6))
+    for ax, img, i in zip(np.atleast_1d(axes), images, pick):
+        ax.imshow(img)
+        ax.set_axis_off()
+        ax.set_title(f"t = {times[i]:.2f} s", fontsize=9)
+    fig.suptitle("closed-loop execution in MuJoCo (Fig. 1)", fontsize=10)
+    fig.tight_layout()
+    io.save_figure(fig, path)
+    plt.close(fig)
+    return Path(path)

@@ -1,0 +1,143 @@
+"""Closed-loop execution in MuJoCo and the capture-point baseline."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from jaxwalk import io
+from jaxwalk.capture_point import lipm_step, swing_path
+from jaxwalk.simulate import (
+    Gains,
+    ModelErrors,
+    Reference,
+    SimSettings,
+    _mirror_qpos,
+    positive_work,
+    simulate,
+)
+
+PAPER = Path(__file__).resolve().parent.parent / "results" / "paper" / "paper"
+
+
+@pytest.fixture(scope="module")
+def reference(biped):
+    plan = io.read_npz(PAPER / "best.npz")
+    cfg = io.read_json(PAPER / "run.json")["config"]
+    return Reference.from_plan(biped, plan, cfg["stride"], cfg["width"])
+
+
+def test_positive_work_hand_computed():
+    # joint 0: tau = 2, qd = 3 for 0.5 s -> 3 J; joint 1: negative power -> 0;
+    # then tau = -1, qd = -4 for 0.25 s on joint 1 -> 1 J.
+    dt = np.array([0.5, 0.25])
+    tau = np.array([[2.0, 1.0], [0.0, -1.0]])
+    qd = np.array([[3.0, -5.0], [7.0, -4.0]])
+    assert positive_work(tau, qd, dt) == pytest.approx(3.0 + 1.0)
+    # a sine: integral over one period of max(sin^2, 0) = pi for tau = qd = sin on [0, 2 pi]
+    t = np.linspace(0, 2 * np.pi, 200001)[:-1]
+    s = np.sin(t)[:, None]
+    assert positive_work(s, s, t[1] - t[0]) == pytest.approx(np.pi, rel=1e-6)
+    assert positive_work(s, -s, t[1] - t[0]) == 0.0
+
+
+def test_mirrored_qpos_mirrors_the_bodies(biped):
+    m = biped.mj_model
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(0)
+    q = m.qpos0.copy()
+    q[:3] = [0.1, 0.05, 0.8]
+    quat = rng.normal(size=4)
+    q[3:7] = quat / np.linalg.norm(quat)
+    lo, hi = biped.angle_limit.T
+    q[biped.leg_qpos] = rng.uniform(lo, hi)
+    d.qpos[:] = q
+    mujoco.mj_kinematics(m, d)
+    left = d.site_xpos[
+        mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, biped.sole["left"].name)
+    ].copy()
+    d.qpos[:] = _mirror_qpos(biped, q)
+    mujoco.mj_kinematics(m, d)
+    right = d.site_xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, biped.sole["right"].name)]
+    np.testing.assert_allclose(right, left * [1, -1, 1], atol=1e-12)
+
+
+def test_two_steps_walk(biped, reference):
+    r = simulate(biped, reference, SimSettings(steps=2))
+    assert not r.fell and r.steps_completed == 2
+    assert r.advance == pytest.approx(reference.stride, abs=0.02)
+    planned = float(io.read_npz(PAPER / "best.npz")["cost"])
+    for c in r.cost_per_step:
+        assert abs(c / planned - 1.0) < 0.15
+    # the stance sole lands where planned, to a few mm
+    assert r.placement_error < 0.02
+
+
+def test_small_push_is_recovered(biped, reference):
+    push = ModelErrors(push=(40.0, 0.0), push_time=0.9, push_duration=0.1)
+    r = simulate(biped, reference, SimSettings(steps=4, errors=push))
+    assert not r.fell and r.steps_completed == 4
+    a = r.arrays
+    err = np.linalg.norm(a["com"][:, :2] - a["com_ref"][:, :2], axis=1)
+    during = err[(a["time"] > 0.9) & (a["time"] < 1.6)].max()
+    after = err[a["time"] > 2.8].max()
+    assert during > 0.01  # the push did move the robot off its plan
+    assert after < 0.5 * during  # and the controller brought it back
+
+
+def test_a_robot_that_cannot_walk_is_reported_fallen(biped, reference):
+    shove = ModelErrors(push=(0.0, 600.0), push_time=0.1, push_duration=0.3)
+    r = simulate(biped, reference, SimSettings(steps=3, errors=shove))
+    assert r.fell and 0.1 < r.fell_time < 2.4
+    assert r.steps_completed == int(r.fell_time // reference.step_time)
+
+
+def test_capture_point_obeys_the_lipm():
+    z_c, stride, w, tf = 0.7, 0.3, 0.18, 0.8
+    p = lipm_step(stride, w, tf, z_c, zmp=(0.025, 0.0), t=np.linspace(0, tf, 2001))
+    omega = np.sqrt(9.81 / z_c)
+    assert p.omega == pytest.approx(omega)
+    x, xd, xdd = p.com[:, :2], p.com_vel[:, :2], p.com_acc[:, :2]
+    np.testing.assert_allclose(xdd, omega**2 * (x - p.zmp), atol=1e-12)  # LIPM
+    np.testing.assert_allclose(p.dcm, x + xd / omega, atol=1e-12)  # capture point
+    # the derivatives are those of the COM path (finite differences)
+    dt = p.t[1] - p.t[0]
+    np.testing.assert_allclose(np.gradient(x, dt, axis=0)[1:-1], xd[1:-1], atol=1e-5)
+    # periodic: the end state is the start state mirrored onto the next footprint (stride, -w)
+    mirror = np.array([1.0, -1.0])
+    np.testing.assert_allclose(x[-1], np.array([stride, -w]) + mirror * x[0], atol=1e-12)
+    np.testing.assert_allclose(xd[-1], mirror * xd[0], atol=1e-12)
+    np.testing.assert_allclose(p.dcm[-1], np.array([stride, -w]) + mirror * p.dcm[0], atol=1e-12)
+
+
+def test_swing_path_ends_at_rest():
+    s = np.linspace(0, 1, 1001)
+    path = swing_path(0.3, 0.18, 0.06, s)
+    np.testing.assert_allclose(path[0], [-0.3, -0.18, 0.0], atol=1e-15)
+    np.testing.assert_allclose(path[-1], [0.3, -0.18, 0.0], atol=1e-15)
+    assert path[:, 2].max() == pytest.approx(0.06, rel=1e-3)
+    v = np.gradient(path, s, axis=0)
+    assert np.abs(v[[0, -1]]).max() < 1e-2
+
+
+def test_simulate_cli_missing_files(tmp_path):
+    (tmp_path / "case").mkdir()
+    exe = Path(sys.executable).parent / "jaxwalk"
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "jaxwalk.cli"]
+    for sub in ("simulate", "baseline"):
+        p = subprocess.run(
+            [*cmd, sub, str(tmp_path / "case")], capture_output=True, text=True, env=os.environ
+        )
+        assert p.returncode == 2
+        assert "missing run.json" in p.stderr and "Traceback" not in p.stderr
+    p = subprocess.run([*cmd, "simulate", str(tmp_path / "nope")], capture_output=True, text=True)
+    assert p.returncode == 2 and "no such case folder" in p.stderr
+
+
+def test_balance_off_still_runs(biped, reference):
+    r = simulate(biped, reference, SimSettings(steps=1, gains=Gains(balance=False)))
+    assert r.steps_completed == 1

@@ -1,0 +1,92 @@
+"""A sweep killed mid-way resumes: finished cases are kept as they are, the rest is completed.
+
+Runs the real CLI in a child process on a tiny 3-case library sweep: kill -9 as soon as the
+first case's run.json appears, then rerun to completion. Slow (a minute or more: two jax start-ups
+and compiles, less on the second run with the persistent compile cache): ``pytest -m slow``.
+"""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from jaxwalk import io
+
+SWEEP = """\
+robot = "biped12"
+width = 0.18
+step_time = 0.8
+n_ctrl = 6
+n_via = 4
+n_starts = 2
+init = "arc"
+
+[solver]
+max_outer = 1
+max_inner = 2
+cost_samples = 200
+
+[study]
+kind = "library"
+
+[grid]
+name = "s{stride:.2f}"
+stride = [0.20, 0.22, 0.24]
+"""
+CASES = ["s0.20", "s0.22", "s0.24"]
+TIMEOUT = 600.0  # s, per run; generous: the machine may be busy
+
+
+def sweep_cmd(toml, out):
+    return [sys.executable, "-m", "jaxwalk.cli", "sweep", str(toml), "--out", str(out)]
+
+
+@pytest.mark.slow
+def test_killed_sweep_resumes(tmp_path):
+    toml, out = tmp_path / "tiny.toml", tmp_path / "out"
+    toml.write_text(SWEEP)
+    env = {**os.environ, "XLA_FLAGS": "--xla_cpu_use_fusion_emitters=false"}
+    log = tmp_path / "first.log"
+    with open(log, "wb") as f:
+        child = subprocess.Popen(
+            sweep_cmd(toml, out), stdout=f, stderr=subprocess.STDOUT, env=env, cwd=tmp_path
+        )
+        try:
+            deadline = time.monotonic() + TIMEOUT
+            first = out / CASES[0] / "run.json"
+            while not first.exists():
+                assert child.poll() is None, f"sweep exited early:\n{log.read_text()}"
+                assert time.monotonic() < deadline, "no case finished in time"
+                time.sleep(0.05)
+            child.send_signal(signal.SIGKILL)  # at once: mid-way through the next case
+        finally:
+            if child.poll() is None:
+                child.kill()
+            child.wait()
+    before = {
+        name: (out / name / "run.json").stat().st_mtime_ns
+        for name in CASES
+        if (out / name / "run.json").exists()
+    }
+    assert CASES[0] in before
+    assert len(before) < len(CASES), "the sweep finished before it was killed: nothing to test"
+    assert not (out / "library.csv").exists()
+
+    rerun = subprocess.run(
+        sweep_cmd(toml, out), capture_output=True, text=True, env=env, cwd=tmp_path,
+        timeout=TIMEOUT,
+    )  # fmt: skip
+    assert rerun.returncode == 0, rerun.stdout + rerun.stderr
+    assert all(io.case_complete(out / name) for name in CASES)
+    for name, mtime in before.items():
+        assert (out / name / "run.json").stat().st_mtime_ns == mtime, f"{name} was rewritten"
+        said = [line for line in rerun.stdout.splitlines() if line.startswith(f"case {name}:")]
+        assert said and said[0].endswith("skipped"), rerun.stdout
+    with open(out / "library.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["case"] for r in rows] == CASES
+    assert (out / "library.png").is_file()
