@@ -157,8 +157,6 @@ def _load_case(cmd: str, case_dir: Path):
 def _open_case(cmd: str, args):
     """(case_dir, out, plan, run, robot) for jaxwalk simulate / baseline, or None after
     printing the one-line error."""
-    # Offscreen rendering (the filmstrip): the GL backend is chosen when mujoco is imported.
-    os.environ.setdefault("MUJOCO_GL", "egl")
     case_dir = Path(args.case_dir)
     if args.steps < 1 or args.trials < 0:
         print(f"jaxwalk {cmd}: --steps must be >= 1 and --trials >= 0", file=sys.stderr)
@@ -202,6 +200,9 @@ def _errors_and_gains(args):
 
 def cmd_simulate(args) -> int:
     """Closed-loop execution of a case's best step in MuJoCo: sim.json, sim.npz, figures."""
+    # Offscreen rendering (the filmstrip): the GL backend is chosen when mujoco is first
+    # imported, so before any import below.
+    os.environ.setdefault("MUJOCO_GL", "egl")
     import time
 
     from jaxwalk import io
@@ -253,6 +254,9 @@ def cmd_simulate(args) -> int:
 
 def cmd_baseline(args) -> int:
     """The capture-point baseline for a case's gait, executed like the optimum: baseline.json."""
+    # Offscreen rendering (the filmstrip): the GL backend is chosen when mujoco is first
+    # imported, so before any import below.
+    os.environ.setdefault("MUJOCO_GL", "egl")
     import time
 
     opened = _open_case("baseline", args)

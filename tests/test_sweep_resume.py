@@ -2,7 +2,7 @@
 
 Runs the real CLI in a child process on a tiny 3-case library sweep: kill -9 as soon as the
 first case's run.json appears, then rerun to completion. Slow (a minute or more: two jax start-ups
-and compiles, less on the second run with the persistent compile cache): ``pytest -m slow``.
+and compiles, less on the second run with the persistent compile cache); in the default suite.
 """
 
 import csv
@@ -45,7 +45,6 @@ def sweep_cmd(toml, out):
     return [sys.executable, "-m", "jaxwalk.cli", "sweep", str(toml), "--out", str(out)]
 
 
-@pytest.mark.slow
 def test_killed_sweep_resumes(tmp_path):
     toml, out = tmp_path / "tiny.toml", tmp_path / "out"
     toml.write_text(SWEEP)
