@@ -159,6 +159,12 @@ class GaitLibrary:
                 f"{', '.join(io.CASE_FILES)}; {where})"
             )
         points = tuple(_point(folder / n) for n in complete)
+        widths = sorted({p.width for p in points if p.width is not None})
+        if len(widths) > 1:  # a library is a stride x step-time grid at one width
+            raise ValueError(
+                f"{folder}: the cases have different widths {widths} m; a gait library is a "
+                "grid over stride and step time at one width"
+            )
         strides = _axis(p.stride for p in points)
         times = _axis(p.step_time for p in points)
         seen: dict[tuple[int, int], str] = {}

@@ -534,6 +534,10 @@ def run_sweep(cases, out: Path, *, config_path=None, study: str | None = None) -
     for case in cases:
         if io.case_complete(out / case.name):
             print(f"case {case.name}: complete in {out / case.name}, skipped")
+            if not (out / case.name / "summary.md").is_file():  # killed while reporting
+                from jaxwalk.report import report_case
+
+                report_case(out / case.name)
             continue
         try:
             run_case(case, out, config_path=config_path)

@@ -152,3 +152,15 @@ def test_lazy_reexport():
     import jaxwalk
 
     assert jaxwalk.GaitLibrary is GaitLibrary and "GaitLibrary" in jaxwalk.__all__
+
+
+def test_mixed_widths_are_refused(tmp_path):
+    ctrl = np.zeros((12, 6))
+    for s, folder in ((0.2, "a"), (0.3, "b")):
+        (tmp_path / folder).mkdir()
+        write_point(tmp_path / folder, s, 0.8, ctrl)
+    run = io.read_json(tmp_path / "b" / "run.json")
+    run["config"]["width"] = 0.24
+    io.write_json(tmp_path / "b" / "run.json", run)
+    with pytest.raises(ValueError, match="different widths"):
+        GaitLibrary.load(tmp_path)

@@ -12,8 +12,6 @@ import subprocess
 import sys
 import time
 
-import pytest
-
 from jaxwalk import io
 
 SWEEP = """\
@@ -81,6 +79,8 @@ def test_killed_sweep_resumes(tmp_path):
     )  # fmt: skip
     assert rerun.returncode == 0, rerun.stdout + rerun.stderr
     assert all(io.case_complete(out / name) for name in CASES)
+    # a case killed between run.json and its report gets its report on the rerun
+    assert all((out / name / "summary.md").is_file() for name in CASES)
     for name, mtime in before.items():
         assert (out / name / "run.json").stat().st_mtime_ns == mtime, f"{name} was rewritten"
         said = [line for line in rerun.stdout.splitlines() if line.startswith(f"case {name}:")]
