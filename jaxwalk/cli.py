@@ -154,23 +154,38 @@ def _load_case(cmd: str, case_dir: Path):
     return plan, run, robot
 
 
-def _open_case(cmd: str, args):
-    """(case_dir, out, plan, run, robot) for jaxwalk simulate / baseline, or None after
+def _open_case(cmd: str, args, case_dir: Path):
+    """(plan, run, robot) of a case folder for jaxwalk simulate / baseline, or None after
     printing the one-line error."""
-    case_dir = Path(args.case_dir)
     if args.steps < 1 or args.trials < 0:
         print(f"jaxwalk {cmd}: --steps must be >= 1 and --trials >= 0", file=sys.stderr)
         return None
     try:
-        plan, run, robot = _load_case(cmd, case_dir)
+        return _load_case(cmd, case_dir)
     except (FileNotFoundError, ValueError) as e:
         print(f"jaxwalk {cmd}: {e}", file=sys.stderr)
         return None
-    return case_dir, Path(args.out) if args.out else case_dir, plan, run, robot
+
+
+def _case_dirs(cmd: str, root: Path) -> list[Path] | None:
+    """The case folders a command runs on: ``root`` itself, or every case folder of a sweep
+    folder; None (after the one-line error) when there is none."""
+    if root.is_dir() and not (root / "run.json").is_file():
+        cases = sorted(p for p in root.iterdir() if (p / "run.json").is_file())
+        if not cases:
+            print(
+                f"jaxwalk {cmd}: {root}: missing run.json (not a case or sweep folder)",
+                file=sys.stderr,
+            )
+            return None
+        return cases
+    return [root]
 
 
 def _sim_options(p) -> None:
-    p.add_argument("case_dir", help="a case folder written by jaxwalk sweep")
+    p.add_argument(
+        "case_dir", help="a case folder written by jaxwalk sweep (simulate: or a sweep folder)"
+    )
     p.add_argument("--steps", type=int, default=10, help="steps to walk (default 10)")
     p.add_argument(
         "--trials", type=int, default=10, help="perturbed executions with the default model errors"
@@ -199,20 +214,35 @@ def _errors_and_gains(args):
 
 
 def cmd_simulate(args) -> int:
-    """Closed-loop execution of a case's best step in MuJoCo: sim.json, sim.npz, figures."""
+    """Closed-loop execution of a case's best step in MuJoCo: sim.json, sim.npz, figures.
+
+    CASE_DIR may also be a sweep folder: every case in it is simulated."""
     # Offscreen rendering (the filmstrip): the GL backend is chosen when mujoco is first
     # imported, so before any import below.
     os.environ.setdefault("MUJOCO_GL", "egl")
+    cases = _case_dirs("simulate", Path(args.case_dir))
+    if cases is None:
+        return 2
+    rc = 0
+    for case_dir in cases:
+        out = Path(args.out) / case_dir.name if args.out and len(cases) > 1 else None
+        rc = max(
+            rc, _simulate_case(args, case_dir, out or (Path(args.out) if args.out else case_dir))
+        )
+    return rc
+
+
+def _simulate_case(args, case_dir: Path, out: Path) -> int:
     import time
 
     from jaxwalk import io
     from jaxwalk.report import report_simulation
     from jaxwalk.simulate import execute, render_filmstrip
 
-    opened = _open_case("simulate", args)
+    opened = _open_case("simulate", args, case_dir)
     if opened is None:
         return 2
-    case_dir, out, plan, run, robot = opened
+    plan, run, robot = opened
     cfg = run["config"]
     errors, gains = _errors_and_gains(args)
     print(f"simulate {case_dir}: {args.steps} steps, nominal + {args.trials} perturbed trials")
@@ -259,10 +289,12 @@ def cmd_baseline(args) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     import time
 
-    opened = _open_case("baseline", args)
+    case_dir = Path(args.case_dir)
+    out = Path(args.out) if args.out else case_dir
+    opened = _open_case("baseline", args, case_dir)
     if opened is None:
         return 2
-    case_dir, out, plan, run, robot = opened
+    plan, run, robot = opened
     setup_jax(x64=True)
     import numpy as np
 
@@ -305,6 +337,19 @@ def cmd_baseline(args) -> int:
         lipm_t=pattern.t,
     )
     io.write_npz(out / "baseline_sim.npz", **nominal.arrays)
+    from jaxwalk.simulate import render_filmstrip
+
+    try:
+        a = nominal.arrays
+        render_filmstrip(
+            robot,
+            a["qpos"],
+            a["time"],
+            out / "baseline_filmstrip.png",
+            title="capture-point baseline, closed loop in MuJoCo",
+        )
+    except RuntimeError as e:
+        print(f"jaxwalk baseline: no filmstrip: {e}", file=sys.stderr)
     doc = {
         "case": case_dir.name,
         "method": "capture point (DCM) walking pattern, Englsberger et al. 2011; IK joint "

@@ -751,7 +751,14 @@ def execute(
 
 
 def render_filmstrip(
-    robot: Robot, qpos: np.ndarray, times: np.ndarray, path, *, frames: int = 8, window: float = 1.6
+    robot: Robot,
+    qpos: np.ndarray,
+    times: np.ndarray,
+    path,
+    *,
+    frames: int = 8,
+    window: float = 1.6,
+    title: str = "closed-loop execution in MuJoCo (Fig. 1)",
 ):
     """A filmstrip of the walking robot (Fig. 1) by MuJoCo's offscreen renderer.
 
@@ -802,7 +809,7 @@ def render_filmstrip(
         ax.imshow(img)
         ax.set_axis_off()
         ax.set_title(f"t = {times[i]:.2f} s", fontsize=9)
-    fig.suptitle("closed-loop execution in MuJoCo (Fig. 1)", fontsize=10)
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     io.save_figure(fig, path)
     plt.close(fig)

@@ -72,8 +72,13 @@ LIBRARY_COLUMNS = (
     "warm_source",
     "n_warm",
     "best_from",
+    "sim_steps",
+    "sim_fell",
+    "sim_cost_per_step",
 )
-"""Columns of ``library.csv``, in order."""
+"""Columns of ``library.csv``, in order. The ``sim_`` columns (steps walked, whether it fell,
+executed J per step on the nominal model) are filled where ``jaxwalk simulate`` has run on the
+case folder, empty elsewhere."""
 
 GRID_TOL = 1e-9  # stride and step-time values closer than this are the same grid value
 WITHIN = 0.01  # warm_vs_cold: "as good as cold" means within 1 % of the cold cost, or better
@@ -588,6 +593,20 @@ def _index(axis: Sequence[float], v: float) -> int:
     return int(np.argmin(np.abs(np.asarray(axis) - v)))
 
 
+def _sim_columns(folder: Path | None) -> dict[str, Any]:
+    """Closed-loop columns from the case's sim.json (``jaxwalk simulate``), if there is one."""
+    sim = (
+        io.read_json(folder / "sim.json")
+        if folder is not None and (folder / "sim.json").is_file()
+        else {}
+    )
+    return {
+        "sim_steps": sim.get("steps_completed"),
+        "sim_fell": sim.get("fell"),
+        "sim_cost_per_step": _num(sim.get("executed_cost_mean")),
+    }
+
+
 def _library_row(run: Mapping[str, Any]) -> dict[str, Any]:
     ws = _get(run, "summary.warm_start", {})
     n_conv = int(_get(run, "summary.n_converged", 0))
@@ -606,6 +625,7 @@ def _library_row(run: Mapping[str, Any]) -> dict[str, Any]:
         "warm_source": ws.get("source"),
         "n_warm": ws.get("n_warm"),
         "best_from": ws.get("best_from"),
+        **_sim_columns(run.get("dir")),
         # not in the CSV, only in library.json
         "n_warm_converged": ws.get("n_warm_converged"),
         "n_random_converged": ws.get("n_random_converged"),

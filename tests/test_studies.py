@@ -271,6 +271,7 @@ def test_library(lib_sweep):
     assert rows[0] == [
         "stride", "step_time", "width", "n_ctrl", "best_cost", "cost_of_transport", "converged",
         "n_converged", "wall_s", "case", "n_starts", "warm_source", "n_warm", "best_from",
+        "sim_steps", "sim_fell", "sim_cost_per_step",
     ]  # fmt: skip
     assert len(rows) == 1 + 5  # the interrupted point has no row
     table = {r[9]: dict(zip(rows[0], r)) for r in rows[1:]}
@@ -282,6 +283,7 @@ def test_library(lib_sweep):
     assert good["warm_source"] == lib_name(0.1, 0.6) and good["best_from"] == "warm"
     first = table[lib_name(0.1, 0.6)]
     assert first["warm_source"] == "" and first["n_warm"] == "0"
+    assert first["sim_steps"] == "" and first["sim_cost_per_step"] == ""  # not simulated
 
     s = io.read_json(lib_sweep / "library.json")
     assert s["strides"] == STRIDES and s["step_times"] == TIMES
@@ -347,3 +349,19 @@ def test_warm_vs_cold(tmp_path):
 def test_studies_import_no_jax():
     code = "import sys, jaxwalk.studies, jaxwalk.library; sys.exit('jax' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_library_reads_the_closed_loop_columns(lib_sweep):
+    case = lib_sweep / lib_name(0.1, 0.8)
+    io.write_json(
+        case / "sim.json", {"steps_completed": 10, "fell": False, "executed_cost_mean": 19.5}
+    )
+    studies.library(lib_sweep)
+    with open(lib_sweep / "library.csv", newline="") as f:
+        table = {r["case"]: r for r in csv.DictReader(f)}
+    row = table[lib_name(0.1, 0.8)]
+    assert (row["sim_steps"], row["sim_fell"], float(row["sim_cost_per_step"])) == (
+        "10",
+        "false",
+        19.5,
+    )
