@@ -544,6 +544,11 @@ def run_sweep(cases, out: Path, *, config_path=None, study: str | None = None) -
         except (ConfigError, RobotError) as e:
             print(f"jaxwalk sweep: {e}", file=sys.stderr)
             return 2
+    done = [out / c.name for c in cases if io.case_complete(out / c.name)]
+    if len(done) > 1:  # the sweep's own table, one row per case (as `jaxwalk report` writes it)
+        from jaxwalk.report import sweep_markdown
+
+        io.write_text(out / "summary.md", sweep_markdown(done))
     if study is not None:
         from jaxwalk.studies import write_study
 

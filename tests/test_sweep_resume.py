@@ -81,6 +81,7 @@ def test_killed_sweep_resumes(tmp_path):
     assert all(io.case_complete(out / name) for name in CASES)
     # a case killed between run.json and its report gets its report on the rerun
     assert all((out / name / "summary.md").is_file() for name in CASES)
+    assert all(name in (out / "summary.md").read_text() for name in CASES)  # the sweep's table
     for name, mtime in before.items():
         assert (out / name / "run.json").stat().st_mtime_ns == mtime, f"{name} was rewritten"
         said = [line for line in rerun.stdout.splitlines() if line.startswith(f"case {name}:")]
