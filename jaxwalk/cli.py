@@ -100,14 +100,8 @@ def cmd_verify(args) -> int:
     from jaxwalk import io
     from jaxwalk.verify import recheck_case
 
-    root = Path(args.dir)
-    cases = (
-        [root]
-        if (root / "run.json").is_file()
-        else sorted(p for p in root.iterdir() if (p / "run.json").is_file())
-    )
-    if not cases:
-        print(f"jaxwalk verify: {root}: no case folders (no */run.json)", file=sys.stderr)
+    cases = _case_dirs("verify", Path(args.dir))
+    if cases is None:
         return 2
     failed = 0
     for case_dir in cases:
@@ -170,7 +164,10 @@ def _open_case(cmd: str, args, case_dir: Path):
 def _case_dirs(cmd: str, root: Path) -> list[Path] | None:
     """The case folders a command runs on: ``root`` itself, or every case folder of a sweep
     folder; None (after the one-line error) when there is none."""
-    if root.is_dir() and not (root / "run.json").is_file():
+    if not root.is_dir():
+        print(f"jaxwalk {cmd}: {root}: no such case folder", file=sys.stderr)
+        return None
+    if not (root / "run.json").is_file():
         cases = sorted(p for p in root.iterdir() if (p / "run.json").is_file())
         if not cases:
             print(
@@ -202,15 +199,36 @@ def _sim_options(p) -> None:
     p.add_argument("--no-balance", action="store_true", help="turn the eq. 20 balancer off")
 
 
-def _errors_and_gains(args):
+def _walk(args, robot, plan, stride: float, width: float):
+    """Nominal plus ``--trials`` perturbed executions of a plan, as the options say."""
     import dataclasses
 
-    from jaxwalk.simulate import DEFAULT_ERRORS, Gains
+    from jaxwalk.simulate import DEFAULT_ERRORS, Gains, execute
 
     errors = DEFAULT_ERRORS
     if args.push is not None:
         errors = dataclasses.replace(errors, push=tuple(args.push), push_time=1.0)
-    return errors, Gains(balance=not args.no_balance)
+    return execute(
+        robot,
+        plan,
+        stride,
+        width,
+        steps=args.steps,
+        trials=args.trials,
+        errors=errors,
+        gains=Gains(balance=not args.no_balance),
+    )
+
+
+def _filmstrip(cmd: str, robot, arrays, path: Path, **kw) -> tuple[str | None, str | None]:
+    """(the filmstrip's path, None), or (None, why) where there is no offscreen GL."""
+    from jaxwalk.simulate import render_filmstrip
+
+    try:
+        return str(render_filmstrip(robot, arrays["qpos"], arrays["time"], path, **kw)), None
+    except RuntimeError as e:
+        print(f"jaxwalk {cmd}: no filmstrip: {e}", file=sys.stderr)
+        return None, str(e)
 
 
 def cmd_simulate(args) -> int:
@@ -223,12 +241,14 @@ def cmd_simulate(args) -> int:
     cases = _case_dirs("simulate", Path(args.case_dir))
     if cases is None:
         return 2
+    root_out = Path(args.out) if args.out else None
     rc = 0
     for case_dir in cases:
-        out = Path(args.out) / case_dir.name if args.out and len(cases) > 1 else None
-        rc = max(
-            rc, _simulate_case(args, case_dir, out or (Path(args.out) if args.out else case_dir))
-        )
+        if root_out is None:
+            out = case_dir
+        else:
+            out = root_out / case_dir.name if len(cases) > 1 else root_out
+        rc = max(rc, _simulate_case(args, case_dir, out))
     return rc
 
 
@@ -237,35 +257,20 @@ def _simulate_case(args, case_dir: Path, out: Path) -> int:
 
     from jaxwalk import io
     from jaxwalk.report import report_simulation
-    from jaxwalk.simulate import execute, render_filmstrip
 
     opened = _open_case("simulate", args, case_dir)
     if opened is None:
         return 2
     plan, run, robot = opened
     cfg = run["config"]
-    errors, gains = _errors_and_gains(args)
     print(f"simulate {case_dir}: {args.steps} steps, nominal + {args.trials} perturbed trials")
     t0 = time.perf_counter()
-    res, nominal = execute(
-        robot,
-        plan,
-        cfg["stride"],
-        cfg["width"],
-        steps=args.steps,
-        trials=args.trials,
-        errors=errors,
-        gains=gains,
-    )
+    res, nominal = _walk(args, robot, plan, cfg["stride"], cfg["width"])
     out.mkdir(parents=True, exist_ok=True)
-    a = nominal.arrays
-    io.write_npz(out / "sim.npz", **a)
-    film = None
-    try:
-        film = str(render_filmstrip(robot, a["qpos"], a["time"], out / "filmstrip.png"))
-    except RuntimeError as e:
-        print(f"jaxwalk simulate: no filmstrip: {e}", file=sys.stderr)
-        res["filmstrip_error"] = str(e)
+    io.write_npz(out / "sim.npz", **nominal.arrays)
+    film, error = _filmstrip("simulate", robot, nominal.arrays, out / "filmstrip.png")
+    if error is not None:
+        res["filmstrip_error"] = error
     res = {
         "case": case_dir.name,
         "stride": cfg["stride"],
@@ -302,7 +307,6 @@ def cmd_baseline(args) -> int:
     from jaxwalk.capture_point import baseline_plan
     from jaxwalk.config import CaseConfig, ConfigError
     from jaxwalk.report import report_simulation
-    from jaxwalk.simulate import execute
 
     try:
         case = CaseConfig.from_dict(run["config"], source=str(case_dir / "run.json"))
@@ -316,17 +320,7 @@ def cmd_baseline(args) -> int:
         f"baseline {case_dir}: capture-point gait, COM height {z_c:.3f} m, planned "
         f"{info['planned_cost']:.2f} J (optimum {float(plan['cost']):.2f} J)"
     )
-    errors, gains = _errors_and_gains(args)
-    res, nominal = execute(
-        robot,
-        bplan,
-        case.stride,
-        case.width,
-        steps=args.steps,
-        trials=args.trials,
-        errors=errors,
-        gains=gains,
-    )
+    res, nominal = _walk(args, robot, bplan, case.stride, case.width)
     out.mkdir(parents=True, exist_ok=True)
     io.write_npz(
         out / "baseline_plan.npz",
@@ -337,19 +331,13 @@ def cmd_baseline(args) -> int:
         lipm_t=pattern.t,
     )
     io.write_npz(out / "baseline_sim.npz", **nominal.arrays)
-    from jaxwalk.simulate import render_filmstrip
-
-    try:
-        a = nominal.arrays
-        render_filmstrip(
-            robot,
-            a["qpos"],
-            a["time"],
-            out / "baseline_filmstrip.png",
-            title="capture-point baseline, closed loop in MuJoCo",
-        )
-    except RuntimeError as e:
-        print(f"jaxwalk baseline: no filmstrip: {e}", file=sys.stderr)
+    _filmstrip(
+        "baseline",
+        robot,
+        nominal.arrays,
+        out / "baseline_filmstrip.png",
+        title="capture-point baseline, closed loop in MuJoCo",
+    )
     doc = {
         "case": case_dir.name,
         "method": "capture point (DCM) walking pattern, Englsberger et al. 2011; IK joint "

@@ -305,7 +305,7 @@ def _site_of(robot: Robot, side: str) -> int:
 # --- the simulated robot ----------------------------------------------------------------------
 
 
-def sim_model(robot: Robot, errors: ModelErrors, rng: np.random.Generator, gains: Gains):
+def sim_model(robot: Robot, errors: ModelErrors, rng: np.random.Generator):
     """The simulation model: the robot's MJCF plus a floor, perturbed by ``errors``.
 
     Returns:
@@ -420,7 +420,7 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
     """Walk ``settings.steps`` steps of the plan ``ref`` in closed loop (module docstring)."""
     rng = np.random.default_rng(settings.seed)
     g, e = settings.gains, settings.errors
-    m, factors = sim_model(robot, e, rng, g)
+    m, factors = sim_model(robot, e, rng)
     dt = settings.timestep
     m.opt.timestep = dt
     d = mujoco.MjData(m)
@@ -775,7 +775,7 @@ def render_filmstrip(
 
     from jaxwalk import io
 
-    m, _ = sim_model(robot, ModelErrors(), np.random.default_rng(0), Gains())
+    m, _ = sim_model(robot, ModelErrors(), np.random.default_rng(0))
     d = mujoco.MjData(m)
     try:
         renderer = mujoco.Renderer(m, 360, 260)
