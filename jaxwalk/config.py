@@ -14,7 +14,7 @@ Layout of a sweep file::
     friction = 0.6
 
     [solver]                 # Solver fields
-    dtype = "float32"
+    max_evals = 400
 
     [[case]]                 # one table per case
     name = "paper"           # required, unique, a safe folder name
@@ -112,21 +112,30 @@ class Constraints:
 
 @dataclasses.dataclass(frozen=True)
 class Solver:
-    """Augmented-Lagrangian solver settings.
+    """Augmented-Lagrangian solver settings and the certificate's tolerances.
 
     Attributes:
-        max_outer: outer (multiplier and penalty update) iterations.
-        max_inner: inner minimiser iterations per outer iteration.
-        tol: convergence tolerance, each constraint in its own unit (m, rad, rad/s, N m, N).
-        dtype: ``"float32"`` or ``"float64"``, the solve's floating-point type.
+        max_evals: budget of every start: linearisations (evaluations of the constraints and
+            their exact Jacobian) before it stops uncertified.
+        max_outer: multiplier and penalty updates at most.
+        max_inner: steps per inner minimisation before the multipliers are updated.
+        tol: feasibility tolerance of the certificate, each constraint group in its own unit
+            (m, rad, rad/s, N m, N) at the via points.
+        stat_tol: stationarity tolerance of the certificate (`certify`: scaled NLP units).
+        comp_tol: complementarity tolerance of the certificate.
+        dtype: ``"float64"`` (default) or ``"float32"``, the solve's floating-point type. The
+            Newton systems of the stiff rows need float64; the certificate is always float64.
         cost_samples: samples per step of the dense grid on which the exact cost is
             integrated (>= 200).
     """
 
+    max_evals: int = 400
     max_outer: int = 60
-    max_inner: int = 20
+    max_inner: int = 40
     tol: float = 1e-3
-    dtype: str = "float32"
+    stat_tol: float = 1e-4
+    comp_tol: float = 1e-4
+    dtype: str = "float64"
     cost_samples: int = 401
 
 
@@ -312,6 +321,9 @@ _CONSTRAINT_RULES: dict[str, Check] = {
 }
 
 _SOLVER_RULES: dict[str, Check] = {
+    "max_evals": _integer(ge=1),
+    "stat_tol": _number(gt=0),
+    "comp_tol": _number(gt=0),
     "max_outer": _integer(ge=1),
     "max_inner": _integer(ge=1),
     "tol": _number(gt=0),

@@ -82,8 +82,13 @@ def solve_ik(problem: Problem, q0, pelvis_pos, pelvis_rot, swing_pos, iters=IK_I
     return q, jnp.linalg.norm(res(q))
 
 
-def random_pelvis(problem: Problem, key, n):
-    """n random pelvis poses at t = 0 in a box between the feet: position (n, 3), rpy (n, 3)."""
+POSE_TRIES = 4  # random pelvis poses tried per start until one solves the IK
+
+
+def random_pelvis(problem: Problem, key, n, tries=POSE_TRIES):
+    """Random pelvis poses at t = 0 in a box between the feet: position (n, tries, 3), rpy
+    (n, tries, 3). Start i's poses are drawn from fold_in(key, i) alone, so the first K starts
+    of any search are the starts of a K-start search with the same seed."""
     c = problem.case
     reach = leg_reach(problem.robot)
     hip_y = hip_half_width(problem.robot)
@@ -92,9 +97,10 @@ def random_pelvis(problem: Problem, key, n):
     z_top = np.sqrt(max(reach**2 - horiz**2, 0.0)) - _hip_height(problem.robot)
     lo = np.array([-0.75 * c.stride, -c.width / 2 - 0.02, z_top - 0.12, -0.08, -0.08, -0.08])
     hi = np.array([-0.25 * c.stride, -c.width / 2 + 0.02, z_top - 0.02, 0.08, 0.08, 0.08])
-    u = jax.random.uniform(key, (n, 6))
-    box = jnp.asarray(lo)[None] + u * jnp.asarray(hi - lo)[None]
-    return box[:, :3], box[:, 3:]
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n))
+    u = jax.vmap(lambda k: jax.random.uniform(k, (tries, 6)))(keys)
+    box = jnp.asarray(lo)[None, None] + u * jnp.asarray(hi - lo)[None, None]
+    return box[..., :3], box[..., 3:]
 
 
 @functools.cache
@@ -142,12 +148,13 @@ def _initial_q(problem: Problem, dtype):
 def start_configurations(problem: Problem, key, n, dtype=jnp.float32):
     """n start configurations with both soles on their footprints (eq. 6).
 
-    3n random pelvis poses are tried; the first n whose IK converged inside the joint limits are
-    kept (if fewer converged, the converged ones are repeated in order).
+    Each start tries POSE_TRIES random pelvis poses of its own (`random_pelvis`) and keeps the
+    first whose IK converged inside the joint limits (the closest one if none did).
 
-    Returns: q0 (n, 12), pelvis position (n, 3), pelvis rpy (n, 3), n_ik_ok ().
+    Returns: q0 (n, 12), pelvis position (n, 3), pelvis rpy (n, 3), n_ik_ok () the number of
+    starts whose IK converged.
     """
-    pos, rpy = random_pelvis(problem, key, 3 * n)
+    pos, rpy = random_pelvis(problem, key, n)
     pos, rpy = pos.astype(dtype), rpy.astype(dtype)
     seed = _initial_q(problem, dtype)
     swing = jnp.asarray(problem.start, dtype)
@@ -155,12 +162,11 @@ def start_configurations(problem: Problem, key, n, dtype=jnp.float32):
     def one(p, a):
         return solve_ik(problem, seed, tuple(p), _rpy_matrix(a), tuple(swing))
 
-    q, err = jax.vmap(one)(pos, rpy)
+    q, err = jax.vmap(jax.vmap(one))(pos, rpy)  # (n, tries, 12), (n, tries)
     ok = err < 1e-4
-    order = jnp.argsort(~ok, stable=True)  # converged first, in sampling order
-    n_ok = jnp.sum(ok)
-    pick = order[jnp.arange(n) % jnp.maximum(n_ok, 1)]
-    return q[pick], pos[pick], rpy[pick], n_ok
+    pick = jnp.where(ok.any(1), jnp.argmax(ok, 1), jnp.argmin(err, 1))
+    rows = jnp.arange(n)
+    return q[rows, pick], pos[rows, pick], rpy[rows, pick], jnp.sum(ok.any(1))
 
 
 def line_guess(problem: Problem, q0):

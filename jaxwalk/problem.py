@@ -9,6 +9,7 @@ The smooth surrogate of the cost lives only in `nlp`; every reported cost is `ex
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -131,8 +132,12 @@ class StepEval(NamedTuple):
 
 def evaluate(problem: Problem, ctrl, basis) -> StepEval:
     """Spline -> kinematics -> dynamics at the sample times of `basis` (3, Np, K)."""
+    return evaluate_states(problem, *spline.evaluate(ctrl, basis))
+
+
+def evaluate_states(problem: Problem, q, qd, qdd) -> StepEval:
+    """Kinematics -> dynamics of joint states q, qd, qdd, each (..., K, 12)."""
     robot = problem.robot
-    q, qd, qdd = spline.evaluate(ctrl, basis)
     qs = [kin.unstack(x) for x in (q, qd, qdd)]
     bodies, motions = kin.walk_tree(robot, STANCE, *qs)
     tau, (force, moment) = dyn.joint_torques_and_wrench(robot, STANCE, bodies, motions, *qs)
@@ -167,7 +172,17 @@ def evaluate(problem: Problem, ctrl, basis) -> StepEval:
 
 def virtual_floor(problem: Problem, x, y):
     """Height f(x, y) of the virtual floor (eq. 12), m: 0 on the start and end footprints of the
-    swing sole (grown by footprint_margin), floor_clearance elsewhere, linear ramps between."""
+    swing sole (grown by footprint_margin), floor_clearance elsewhere, ramps of floor_ramp
+    between them.
+
+    The ramp is the cubic smoothstep 3u^2 - 2u^3 of the distance u (in ramp lengths) from the
+    footprint, not a straight line: a linear ramp has kinks where it meets the footprint and the
+    plateau, and the optimal swing foot leaves and reaches its footprint with a corner exactly
+    on that kink, where no multiplier satisfies the KKT conditions (measured: active floor rows
+    with multipliers of 0.4 at u = 0, stationarity stuck at 1e-3). The smoothstep has zero slope
+    at both ends, so f is continuously differentiable; it reaches the same heights at the same
+    distances.
+    """
     c = problem.case.constraints
     rear, front, hw = problem.robot.sole_rect
     m = c.footprint_margin
@@ -177,7 +192,22 @@ def virtual_floor(problem: Problem, x, y):
         dy = jnp.maximum(jnp.abs(y + problem.case.width) - hw - m, 0.0)
         di = jnp.sqrt(dx * dx + dy * dy + 1e-12) - 1e-6
         d = di if d is None else jnp.minimum(d, di)
-    return c.floor_clearance * jnp.clip(d / c.floor_ramp, 0.0, 1.0)
+    u = jnp.clip(d / c.floor_ramp, 0.0, 1.0)
+    return c.floor_clearance * u * u * (3.0 - 2.0 * u)
+
+
+def _first_sample(problem: Problem) -> int:
+    """1 where the t = 0 rows of the kinematic groups (angle, speed, self-collision) are mirror
+    copies of the t_f rows and are left out: periodic gait, limits symmetric under mirroring."""
+    if not problem.case.periodic:
+        return 0
+    rob = problem.robot
+    m, sgn = rob.mirror_index, rob.mirror_sign
+    lo, hi = problem.angle_limit.T
+    mlo = np.where(sgn > 0, lo[m], -hi[m])
+    mhi = np.where(sgn > 0, hi[m], -lo[m])
+    sym = np.allclose(mlo, lo) and np.allclose(mhi, hi)
+    return int(sym and np.allclose(problem.speed_limit[m], problem.speed_limit))
 
 
 def _orientation_error(rot):
@@ -188,58 +218,60 @@ def _orientation_error(rot):
     )
 
 
-def groups(problem: Problem, ev: StepEval, tighten: dict | None = None) -> dict:
-    """Constraint values by group, each in its own unit: eq groups = 0, in groups <= 0.
+def group_blocks(problem: Problem, ev: StepEval, tighten: dict | None = None) -> dict:
+    """Constraint values by group and sample, each in its own unit: eq = 0, in <= 0.
+
+    Every row depends on the state at one sample only, which is what makes the Jacobian cheap
+    (`nlp_jacobian`): a group's block is (..., K_g, r), r rows at each of the K_g samples
+    `group_samples` lists for it.
 
     Args:
       tighten: optional {group: amount} by which the inequality bounds are tightened.
 
     Returns:
-      {name: (..., n) array}.
+      {name: (..., K_g, r) array}.
     """
     t = tighten or {}
     c = problem.case.constraints
     rob = problem.robot
+    n = ev.q.shape[-2]
+    batch = ev.q.shape[:-2]
+    smp = group_samples(problem, n)
+    ends, kin_s, inner = (_slice(smp[g]) for g in ("swing_position", "joint_angle", "floor"))
+    target = np.stack([problem.end if k == n - 1 else problem.start for k in smp["swing_position"]])
+
+    def at(v, k):  # 3-tuple of (..., K) -> (..., len(k), 3)
+        return jnp.stack([jnp.broadcast_to(jnp.asarray(x), batch + (n,))[..., k] for x in v], -1)
+
     out = {}
-
-    def at(v, k):
-        return jnp.stack([jnp.broadcast_to(jnp.asarray(x)[..., k], ev.q.shape[:-2]) for x in v], -1)
-
-    ends = [(0, problem.start), (-1, problem.end)]
-    out["swing_position"] = jnp.concatenate(
-        [at(sp.vsub(ev.swing_pos, sp.vconst(p)), k) for k, p in ends], -1
+    out["swing_position"] = at(ev.swing_pos, ends) - jnp.asarray(target, ev.q.dtype).reshape(
+        (1,) * len(batch) + target.shape
     )
-    err = _orientation_error(ev.swing_rot)
-    out["swing_orientation"] = jnp.concatenate([at(err, k) for k, _ in ends], -1)
-    out["swing_velocity"] = jnp.concatenate([at(ev.swing_vel, k) for k, _ in ends], -1)
-    out["swing_angular_velocity"] = jnp.concatenate([at(ev.swing_omega, k) for k, _ in ends], -1)
+    out["swing_orientation"] = at(_orientation_error(ev.swing_rot), ends)
+    out["swing_velocity"] = at(ev.swing_vel, ends)
+    out["swing_angular_velocity"] = at(ev.swing_omega, ends)
 
     def row(a):  # (12,) constant shaped to broadcast against (..., K, 12)
         return jnp.asarray(a, ev.q.dtype).reshape((1,) * (ev.q.ndim - 1) + (-1,))
 
     lo, hi = (row(a) for a in problem.angle_limit.T)
-    out["joint_angle"] = jnp.concatenate([ev.q - hi, lo - ev.q], -1).reshape(
-        ev.q.shape[:-2] + (-1,)
-    )
+    q, qd = ev.q[..., kin_s, :], ev.qd[..., kin_s, :]
+    out["joint_angle"] = jnp.concatenate([q - hi, lo - q], -1)
     vmax = row(problem.speed_limit)
-    out["joint_speed"] = jnp.concatenate([ev.qd - vmax, -vmax - ev.qd], -1).reshape(
-        ev.q.shape[:-2] + (-1,)
-    )
+    out["joint_speed"] = jnp.concatenate([qd - vmax, -vmax - qd], -1)
     tlo, thi = (row(a) for a in problem.torque_limit.T)
     tt = t.get("joint_torque", 0.0)
-    out["joint_torque"] = jnp.concatenate([ev.tau - thi + tt, tlo - ev.tau + tt], -1).reshape(
-        ev.q.shape[:-2] + (-1,)
-    )
-    out["self_collision"] = jnp.concatenate(
+    out["joint_torque"] = jnp.concatenate([ev.tau - thi + tt, tlo - ev.tau + tt], -1)
+    out["self_collision"] = jnp.stack(
         [c.knee_distance - ev.knee_distance, c.ankle_distance - ev.ankle_distance], -1
-    )
+    )[..., kin_s, :]
     floor = [virtual_floor(problem, p[0], p[1]) - p[2] for p in ev.corners]
-    out["floor"] = jnp.concatenate(floor, -1)
+    out["floor"] = jnp.stack(floor, -1)[..., inner, :]
     fx, fy, fz = ev.force
     tz = ev.moment[2]
     shear = jnp.sqrt(fx * fx + fy * fy + 1e-6)
     ft = t.get("friction", 0.0)
-    out["friction"] = jnp.concatenate(
+    out["friction"] = jnp.stack(
         [
             shear + tz / c.torsion_radius - c.friction * fz + ft,
             shear - tz / c.torsion_radius - c.friction * fz + ft,
@@ -250,10 +282,57 @@ def groups(problem: Problem, ev: StepEval, tighten: dict | None = None) -> dict:
     mz = c.zmp_margin
     fzs = jnp.maximum(fz, 1.0)  # the friction cone keeps F_z > 0; guard the division
     zx, zy = -ev.moment[1] / fzs, ev.moment[0] / fzs
-    out["zmp"] = jnp.concatenate(
+    out["zmp"] = jnp.stack(
         [zx - (front - mz), (-rear + mz) - zx, zy - (hw - mz), -(hw - mz) - zy], -1
     )
     return out
+
+
+def groups(problem: Problem, ev: StepEval, tighten: dict | None = None) -> dict:
+    """Constraint values by group, each in its own unit: eq groups = 0, in groups <= 0.
+
+    Returns:
+      {name: (..., n) array}, rows ordered sample by sample (`row_samples` says which).
+    """
+    return {
+        g: blk.reshape(blk.shape[:-2] + (-1,))
+        for g, blk in group_blocks(problem, ev, tighten).items()
+    }
+
+
+def _slice(idx: np.ndarray):
+    """The samples of `group_samples` as an index: a slice where they are a contiguous range."""
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
+
+
+def group_samples(problem: Problem, n: int) -> dict:
+    """{group: (K_g,) int}: the samples (of n from t = 0 to t_f) each group is enforced at."""
+    every = np.arange(n)
+    # The t = 0 rows of the kinematic groups are mirror copies of the t_f rows when the limits are
+    # symmetric (q(0) = M q(t_f)); leaving them out keeps the constraint Jacobian full rank.
+    kin_s = every[_first_sample(problem) :]
+    # Under the periodic parameterisation the swing pose at t = 0 is the mirror image of the one at
+    # t_f, so its rows would duplicate the t_f rows (the equality Jacobian would have rank 12 of
+    # 24); only t_f is constrained (both ends of a fixed-end step).
+    ends = np.array([n - 1] if problem.case.periodic else [0, n - 1])
+    # Not at the ends: there the sole lies flat on its footprint (where f = 0) by the equality
+    # constraints, so these rows would be identically active and dependent on them.
+    inner = every[1:-1]
+    out = {g: ends for g in GROUPS if g.startswith("swing_")}
+    out.update(joint_angle=kin_s, joint_speed=kin_s, joint_torque=every, self_collision=kin_s)
+    out.update(floor=inner, friction=every, zmp=every)
+    return out
+
+
+def row_samples(problem: Problem, n: int | None = None) -> dict:
+    """{group: (rows,) int}: the sample each row of `groups` depends on (via points by default)."""
+    n = len(problem.via_t) if n is None else n
+    z = jax.ShapeDtypeStruct((n, 12), jnp.float64)
+    blocks = jax.eval_shape(lambda q: group_blocks(problem, evaluate_states(problem, q, q, q)), z)
+    smp = group_samples(problem, n)
+    return {g: np.repeat(smp[g], blocks[g].shape[-1]) for g in blocks}
 
 
 def _trapezoid(t: np.ndarray) -> np.ndarray:
@@ -278,21 +357,272 @@ def exact_cost(problem: Problem, ctrl):
     return energy(ev, problem.dense_t)
 
 
+COST_SCALE = 10.0  # J: the surrogate is O(1) for a typical gait, against O(1) scaled violations
+
+
+def via_states(problem: Problem, x):
+    """Joint states at the via points from the decision vector (..., n): q, qd, qdd (..., K, 12).
+
+    Linear in x: column d of the state (q_j, qd_j, qdd_j for d = j, 12 + j, 24 + j) at via point
+    k is sum_n via_basis[d // 12, n, k] ctrl[j, n] with ctrl = problem.ctrl(x).
+    """
+    return spline.evaluate(problem.ctrl(x), problem.via_basis)
+
+
+def nlp_blocks(problem: Problem, q, qd, qdd):
+    """The scaled NLP at via-point states (..., K, 12) each, before flattening.
+
+    Returns:
+      power (..., K, 12) W: qd_j tau_j at every via point (the cost is `surrogate_cost` of it),
+      {group: (..., K_g, r) scaled constraint rows} (eq = 0, in <= 0; torque and friction
+      tightened, see GROUPS).
+    """
+    tighten = {g: GROUPS[g][2] * FEAS_TOL for g in TIGHTEN}
+    ev = evaluate_states(problem, q, qd, qdd)
+    blocks = group_blocks(problem, ev, tighten)
+    return ev.qd * ev.tau, {g: b / GROUPS[g][2] for g, b in blocks.items()}
+
+
+def surrogate_cost(problem: Problem, power):
+    """The optimiser's smooth cost of the via-point powers (..., K, 12): the trapezoid integral of
+    (P + sqrt(P^2 + eps^2)) / 2 over the via points, divided by COST_SCALE."""
+    sp_ = 0.5 * (power + jnp.sqrt(power * power + POWER_SMOOTHING**2))
+    w = jnp.asarray(_trapezoid(problem.via_t) / COST_SCALE, power.dtype)
+    return jnp.einsum("...kj,k->...", sp_, w)
+
+
+EQ_GROUPS = tuple(g for g in GROUPS if GROUPS[g][0] == "eq")
+IN_GROUPS = tuple(g for g in GROUPS if GROUPS[g][0] == "in")
+
+
+def flatten_rows(blocks: dict):
+    """(c_eq (..., m_eq), c_in (..., m_in)) from `nlp_blocks`' rows, in GROUPS order."""
+
+    def flat(names):
+        return jnp.concatenate([blocks[g].reshape(blocks[g].shape[:-2] + (-1,)) for g in names], -1)
+
+    return flat(EQ_GROUPS), flat(IN_GROUPS)
+
+
 def nlp(problem: Problem):
     """The scaled NLP for the solver: fun(x) -> (surrogate cost, c_eq, c_in), one start."""
-    tighten = {g: GROUPS[g][2] * FEAS_TOL for g in TIGHTEN}
-    # The surrogate is scaled so that a typical gait (tens of J) is O(1) against O(1) violations.
-    cost_scale = 10.0
 
     def fun(x, args=None):
-        ev = evaluate(problem, problem.ctrl(x), problem.via_basis)
-        f = energy(ev, problem.via_t, POWER_SMOOTHING) / cost_scale
-        g = groups(problem, ev, tighten)
-        eq = jnp.concatenate([g[n] / GROUPS[n][2] for n in GROUPS if GROUPS[n][0] == "eq"], -1)
-        ineq = jnp.concatenate([g[n] / GROUPS[n][2] for n in GROUPS if GROUPS[n][0] == "in"], -1)
-        return f, eq, ineq
+        power, blocks = nlp_blocks(problem, *via_states(problem, x))
+        return (surrogate_cost(problem, power), *flatten_rows(blocks))
 
     return fun
+
+
+def nlp_rows(problem: Problem) -> dict:
+    """{"eq" | "in": (m,) int}: the via point each row of the NLP's c_eq and c_in uses."""
+    rs = row_samples(problem)
+    return {
+        k: np.concatenate([rs[g] for g in names])
+        for k, names in (("eq", EQ_GROUPS), ("in", IN_GROUPS))
+    }
+
+
+def state_jacobian(problem: Problem, x):
+    """The scaled NLP and its derivatives with respect to the via-point states, one start.
+
+    Every row of the NLP (and every via-point power) depends on the state of one via point only,
+    so one forward-mode tangent per state component, set at all via points at once, gives every
+    row's derivative: 36 tangents instead of 12 (Np - 3). They are pushed in three groups (q, qd,
+    qdd) so that the tangents of qd and qdd skip the position kinematics (symbolic zeros): about
+    1.6x faster than one jacfwd over the 36.
+
+    Returns:
+      (power (K, 12), blocks {group: (K_g, r)}) as `nlp_blocks`, and their derivatives
+      (d_power (36, K, 12), d_blocks {group: (36, K_g, r)}): entry d is the derivative with
+      respect to state component d (q_j, qd_j, qdd_j for d = j, 12 + j, 24 + j) at the row's own
+      via point.
+    """
+    q, qd, qdd = via_states(problem, x)
+    args = (q, qd, qdd)
+    eye = jnp.broadcast_to(jnp.eye(12, dtype=q.dtype)[:, None, :], (12,) + q.shape)
+    tangents = []
+    for i in range(3):
+
+        def f(a, i=i):
+            return nlp_blocks(problem, *(a if j == i else args[j] for j in range(3)))
+
+        tangents.append(jax.vmap(lambda t, f=f, i=i: jax.jvp(f, (args[i],), (t,))[1])(eye))
+    primal = nlp_blocks(problem, *args)
+    deriv = jax.tree.map(lambda *t: jnp.concatenate(t, 0), *tangents)
+    return primal, deriv
+
+
+def _ctrl_transpose(problem: Problem, dtype):
+    """x_bar = transpose of the linear map x -> problem.ctrl(x), applied to (12, Np) cotangents."""
+    lin = jax.linear_transpose(problem.ctrl, jax.ShapeDtypeStruct((problem.n_free,), dtype))
+    return lambda c: lin(c)[0]
+
+
+def to_x(problem: Problem, d_rows, samples):
+    """Row gradients with respect to x (m, n) from state derivatives (36, m) of rows at via
+    points `samples` (m,)."""
+    b = jnp.asarray(problem.via_basis, d_rows.dtype)[:, :, samples]  # (3, Np, m)
+    d = d_rows.reshape((3, 12) + d_rows.shape[1:])  # (3, 12, m)
+    ctrl_rows = jnp.einsum("djm,dnm->mjn", d, b)  # (m, 12, Np)
+    return jax.vmap(_ctrl_transpose(problem, d_rows.dtype))(ctrl_rows)
+
+
+def nlp_jacobian(problem: Problem):
+    """jac(x) -> (f, c_eq, c_in, grad_f (n,), J_eq (m_eq, n), J_in (m_in, n)), exact, one start.
+
+    Dense, for outside solvers (IPOPT) and the certificate; the batched solver uses the state
+    derivatives of `state_jacobian` directly.
+    """
+    rows = nlp_rows(problem)
+
+    def jac(x, args=None):
+        (power, blocks), (d_power, d_blocks) = state_jacobian(problem, x)
+        f, fvjp = jax.vjp(lambda p: surrogate_cost(problem, p), power)
+        w = fvjp(jnp.ones_like(f))[0]  # (K, 12) d f / d power
+        d_f = jnp.einsum("dkj,kj->dk", d_power, w)  # (36, K)
+        g = to_x(problem, d_f, np.arange(len(problem.via_t))).sum(0)
+        c_eq, c_in = flatten_rows(blocks)
+        d_eq, d_in = (
+            jnp.concatenate([d_blocks[n].reshape(36, -1) for n in names], -1)
+            for names in (EQ_GROUPS, IN_GROUPS)
+        )
+        return f, c_eq, c_in, g, to_x(problem, d_eq, rows["eq"]), to_x(problem, d_in, rows["in"])
+
+    return jac
+
+
+class NLPLin(NamedTuple):
+    """The linearisation of the scaled NLP at one point (`nlp_model`), in state space.
+
+    f (), power (K, 12) W, c_eq (m_eq,), c_in (m_in,): values. jac (K, R, 36): the derivative of
+    every row (and of every via-point power, the last 12 of the R) with respect to its own via
+    point's state, padded to R rows at every via point (zeros where a group is not enforced).
+    """
+
+    f: jax.Array
+    power: jax.Array
+    c_eq: jax.Array
+    c_in: jax.Array
+    jac: jax.Array
+
+
+@functools.cache
+def _model_layout(problem: Problem):
+    """Static index maps of `nlp_model` (numpy): the padded (K, R) row layout, the map from x
+    to the via-point states, and the local B-spline structure of that map."""
+    with jax.ensure_compile_time_eval():  # numbers, even when first asked for inside a jit
+        return _layout(problem)
+
+
+def _layout(problem: Problem):
+    n_via, npc, nf = len(problem.via_t), problem.n_ctrl, problem.n_free
+    samples = group_samples(problem, n_via)
+    z = jax.ShapeDtypeStruct((n_via, 12), jnp.float64)
+    shapes = jax.eval_shape(lambda q: nlp_blocks(problem, q, q, q)[1], z)
+    width = {g: shapes[g].shape[-1] for g in GROUPS}
+    offset, r = {}, 0
+    for g in GROUPS:
+        offset[g], r = r, r + width[g]
+    n_rows = r + 12  # every group's rows, then the 12 powers
+    # flat row i of c_eq / c_in <-> position k * n_rows + column in the padded layout
+    pos = {
+        g: (samples[g][:, None] * n_rows + offset[g] + np.arange(width[g])[None]).reshape(-1)
+        for g in GROUPS
+    }
+    eq_pos = np.concatenate([pos[g] for g in EQ_GROUPS])
+    in_pos = np.concatenate([pos[g] for g in IN_GROUPS])
+    # padded position -> flat index into concat(w_eq, w_in, [0]) (the last entry: a zero)
+    gather = np.full(n_via * n_rows, len(eq_pos) + len(in_pos))
+    gather[eq_pos] = np.arange(len(eq_pos))
+    gather[in_pos] = len(eq_pos) + np.arange(len(in_pos))
+    # x -> states (K, 36, n), linear
+    eye = np.eye(nf)
+    cols = [np.concatenate([np.asarray(a) for a in via_states(problem, e)], -1) for e in eye]
+    state_map = np.stack(cols, -1)  # (K, 36, n)
+    # local structure: via point k touches control points seg_k .. seg_k + 3 of every joint
+    seg, _ = spline._segment(npc, problem.via_t, problem.case.step_time)
+    local = np.stack([problem.via_basis[:, seg + i, np.arange(n_via)] for i in range(4)], -1)
+    n_seg = npc - 3
+    onehot = (seg[None, :] == np.arange(n_seg)[:, None]).astype(float)  # (segments, K)
+    # full control points (12 * Np) -> free parameters: ctrl = T x with T a signed selection
+    t = np.stack([np.asarray(problem.ctrl(e)).reshape(-1) for e in eye], -1)  # (12 Np, n)
+    return {
+        "n_rows": n_rows,
+        "eq_pos": eq_pos,
+        "in_pos": in_pos,
+        "gather": gather,
+        "samples": samples,
+        "offset": offset,
+        "state_map": state_map,
+        "local": local.transpose(1, 0, 2),  # (K, 3, 4)
+        "onehot": onehot,
+        "ctrl_map": t,
+    }
+
+
+def nlp_model(problem: Problem):
+    """The walking NLP as a `solver.Model`: exact first derivatives from `state_jacobian`, the
+    cost as the smoothed positive part (phi) of the via-point powers, and every product formed
+    in the 36-dimensional state space of each via point: the rows of one via point touch only 4
+    of the Np control points of every joint, so the 108 x 108 Gram matrix is assembled from
+    48 x 48 local blocks."""
+    from jaxwalk.solver import Model
+
+    lay = _model_layout(problem)
+    n_via, n_rows, npc = len(problem.via_t), lay["n_rows"], problem.n_ctrl
+    weights = _trapezoid(problem.via_t) / COST_SCALE
+
+    def pad(w_cost, w_eq, w_in):  # flat weights -> (K, R)
+        flat = jnp.concatenate([w_eq, w_in, jnp.zeros((1,), w_eq.dtype)])
+        return jnp.concatenate([flat[lay["gather"]].reshape(n_via, n_rows)[:, :-12], w_cost], 1)
+
+    def linearize(x):
+        (power, blocks), (d_power, d_blocks) = state_jacobian(problem, x)
+        c_eq, c_in = flatten_rows(blocks)
+        parts = []
+        for g in GROUPS:
+            smp = lay["samples"][g]
+            parts.append(
+                jnp.pad(d_blocks[g], ((0, 0), (int(smp[0]), n_via - int(smp[-1]) - 1), (0, 0)))
+            )
+        jac = jnp.concatenate(parts + [d_power], -1).transpose(1, 2, 0)  # (K, R, 36)
+        return NLPLin(surrogate_cost(problem, power), power, c_eq, c_in, jac)
+
+    def phi(power):
+        w = jnp.asarray(weights, power.dtype)[:, None]
+        root = jnp.sqrt(power * power + POWER_SMOOTHING**2)
+        d1 = w * 0.5 * (1.0 + power / root)
+        d2 = w * 0.5 * POWER_SMOOTHING**2 / root**3
+        return surrogate_cost(problem, power), d1, d2
+
+    def jvp(lin, s):
+        ds = jnp.asarray(lay["state_map"], s.dtype) @ s  # (K, 36)
+        rows = jnp.einsum("krd,kd->kr", lin.jac, ds)
+        flat = rows.reshape(-1)
+        return rows[:, -12:], flat[lay["eq_pos"]], flat[lay["in_pos"]]
+
+    def vjp(lin, w_cost, w_eq, w_in):
+        gs = jnp.einsum("krd,kr->kd", lin.jac, pad(w_cost, w_eq, w_in))
+        return jnp.einsum("kdn,kd->n", jnp.asarray(lay["state_map"], gs.dtype), gs)
+
+    def gram(lin, d_cost, d_eq, d_in):
+        d = pad(d_cost, d_eq, d_in)
+        hs = jnp.einsum("kra,kr,krb->kab", lin.jac, d, lin.jac)  # (K, 36, 36)
+        bl = jnp.asarray(lay["local"], hs.dtype)  # (K, 3, 4)
+        # the local 48 x 48 block of every via point, L^T hs L with L = kron(bl_k, I_12); as
+        # broadcast products (contractions over 3 are too small for matrix multiplication)
+        h5 = hs.reshape(n_via, 3, 12, 3, 12)
+        a = sum(h5[:, :, :, e, :, None] * bl[:, None, None, e, None, :] for e in range(3))
+        loc = sum(bl[:, d, None, :, None, None] * a[:, d, :, None, :, :] for d in range(3))
+        seg = jnp.einsum("sk,kjnim->sjnim", jnp.asarray(lay["onehot"], hs.dtype), loc)
+        full = 0.0
+        for i in range(npc - 3):  # segment i spans control points i .. i + 3
+            full = full + jnp.pad(seg[i], ((0, 0), (i, npc - 4 - i), (0, 0), (i, npc - 4 - i)))
+        t = jnp.asarray(lay["ctrl_map"], hs.dtype)  # (12 Np, n)
+        return t.T @ full.reshape(12 * npc, 12 * npc) @ t
+
+    return Model(linearize, phi, jvp, vjp, gram)
 
 
 def violations(problem: Problem, ctrl, basis=None) -> dict:

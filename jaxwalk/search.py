@@ -22,26 +22,35 @@ import numpy as np
 from jaxwalk import guess, io
 from jaxwalk import problem as P
 from jaxwalk import solver as S
+from jaxwalk.certify import Certificate, certify_kkt_point
 from jaxwalk.config import CaseConfig, ConfigError, check_against_robot
 from jaxwalk.robot import RobotError, load_robot
 from jaxwalk.verify import verify_best
 
-STAT_TOL = 1e-2  # scaled KKT stationarity, see kkt_stationarity
 
+def settings_of(case: CaseConfig) -> S.Settings:
+    """The solver's settings for a case. The rows are scaled (problem.GROUPS) so that a scaled
+    violation of FEAS_TOL is within the certificate's own-unit tolerance; the first penalty is
+    10 (a violation of 1 scaled unit weighs as much as the cost of a typical gait).
 
-def settings_of(case: CaseConfig) -> S.ALSettings:
-    # A moderate penalty with many multiplier updates: measured on 8 starts of the paper's case
-    # (float32), penalty 10 -> 300 (x1.5) with 60 x 20 iterations made every start feasible to
-    # 1e-3, while 100 -> 1e5 (x2) with 20 x 50 left violations up to 7e-3 (ill-conditioned inner
-    # problems). The solver's own unscaled test is not used (see kkt_stationarity).
-    return S.ALSettings(
-        max_outer=case.solver.max_outer,
-        max_inner=case.solver.max_inner,
+    Measured on the first start of the paper case (trace of 500 linearisations): BFGS pairs
+    adding more than 1e3 of curvature are kinks of the rows, not the smooth remainder B models
+    (the exact Hessian minus the linearisation's part has eigenvalues within -1e3 .. 5e3), and
+    skipping them lowered the cost after 150 steps from 6.7 to 6.1 J; the penalty grows only
+    when the violation fell by less than 10% (0.5, ALGENCAN's default, drove it to 1e4, where
+    the inner problems are too stiff to solve to 1e-4 in float64)."""
+    c = case.solver
+    return S.Settings(
+        max_evals=c.max_evals,
+        max_outer=c.max_outer,
+        max_inner=c.max_inner,
         feas_tol=P.FEAS_TOL,
-        stat_tol=STAT_TOL,
+        stat_tol=c.stat_tol,
+        comp_tol=c.comp_tol,
         penalty_init=10.0,
-        penalty_growth=1.5,
-        penalty_max=300.0,
+        violation_decrease=0.9,
+        curvature_max=1e3,
+        inner_pred=1e-6,
     )
 
 
@@ -72,23 +81,17 @@ def initial_guesses(problem, key, n, strategy, dtype):
 
 
 @functools.partial(jax.jit, static_argnames=("problem", "settings"))
-def solve_all(problem, x0, settings):
-    """All starts at once in one call: the one vmap of the search."""
-    fun = P.nlp(problem)
-    return jax.vmap(lambda x: S.al_minimize(fun, x, settings))(x0)
-
-
-@functools.partial(jax.jit, static_argnames=("problem", "settings"))
 def start_all(problem, x0, settings):
-    fun = P.nlp(problem)
-    return jax.vmap(lambda x: S.al_init(fun, x, settings))(x0)
+    """The solver state of every start before its first step (the one vmap of the search)."""
+    model = P.nlp_model(problem)
+    return jax.vmap(lambda x: S.init(model, x, settings))(x0)
 
 
 @functools.partial(jax.jit, static_argnames=("problem", "settings"))
 def resume_all(problem, state, until, settings):
-    """The same batched solve as solve_all, run until every start has used `until` evaluations."""
-    fun = P.nlp(problem)
-    return jax.vmap(lambda st: S.al_resume(fun, st, until, settings))(state)
+    """Run every start until it is done or has used `until` linearisations."""
+    model = P.nlp_model(problem)
+    return jax.vmap(lambda st: S.resume(model, st, until, settings))(state)
 
 
 @functools.partial(jax.jit, static_argnames=("problem",))
@@ -100,24 +103,22 @@ CHUNK_EVALS = 40  # evaluations per start between progress reports
 
 
 class Progress:
-    """One status line: outer iterations, finished and feasible starts, best exact cost so far."""
+    """One status line: evaluations used, starts finished, certified and failed so far."""
 
-    def __init__(self, n: int, max_outer: int, stream=None):
-        self.n, self.max_outer = n, max_outer
+    def __init__(self, n: int, max_evals: int, stream=None):
+        self.n, self.max_evals = n, max_evals
         self.stream = stream or sys.stdout
         self.tty = self.stream.isatty()
         self.t0 = time.perf_counter()
 
-    def update(self, outer, evals, done, feasible, best, final=False):
-        frac = float(np.mean(np.minimum(outer / self.max_outer, 1.0)))
-        frac = 1.0 if final else max(frac, float(np.mean(done)))
+    def update(self, evals, done, certified, failed, final=False):
+        frac = 1.0 if final else float(np.mean(np.where(done, 1.0, evals / self.max_evals)))
         bar = "#" * int(24 * frac) + "." * (24 - int(24 * frac))
-        best_s = f"{best:.2f} J" if np.isfinite(best) else "-"
         line = (
-            f"  [{bar}] outer {int(np.median(outer))}/{self.max_outer} (max {int(outer.max())})"
-            f"  evals {int(evals.max())}  done {int(done.sum())}/{self.n}"
-            f"  feasible {int(feasible.sum())}  best feasible {best_s}"
-            f"  {time.perf_counter() - self.t0:.0f} s"
+            f"  [{bar}] evaluations {int(evals.max())}/{self.max_evals}"
+            f"  finished {int(done.sum())}/{self.n}"
+            f" (passed the solver's test {int(certified.sum())},"
+            f" failed {int(failed.sum())})  {time.perf_counter() - self.t0:.0f} s"
         )
         if self.tty:
             self.stream.write("\r" + line + ("\n" if final else ""))
@@ -137,31 +138,6 @@ def assess(problem, ctrl):
     )
 
 
-@functools.partial(jax.jit, static_argnames=("problem",))
-def kkt_stationarity(problem, x, lam_eq, lam_in):
-    """Scaled stationarity of the Lagrangian at the final iterates, float64 (one start; vmap it).
-
-    ||grad f + J_eq^T lam_eq + J_in^T lam_in||_inf divided by the largest of 1, ||grad f||_inf,
-    ||J_eq^T lam_eq||_inf and ||J_in^T lam_in||_inf: the relative size of what is left of the
-    balance of forces at a KKT point. Unscaled (as the solver's own test, divided by max(1, |f|))
-    it cannot pass here: the floor and swing-pose constraints are nearly dependent just after
-    lift-off and before touch-down, so their multipliers grow to ~1e4 and cancel each other;
-    IPOPT scales its dual-infeasibility test by the multipliers' size for the same reason.
-    """
-    fun = P.nlp(problem)
-
-    def parts(x):
-        f, ceq, cin = fun(x)
-        return f, jnp.dot(lam_eq, ceq), jnp.dot(lam_in, cin)
-
-    gf, ge, gi = (jax.grad(lambda x, k=k: parts(x)[k])(x) for k in range(3))
-    scale = jnp.maximum(
-        1.0,
-        jnp.maximum(jnp.max(jnp.abs(gf)), jnp.maximum(jnp.max(jnp.abs(ge)), jnp.max(jnp.abs(gi)))),
-    )
-    return jnp.max(jnp.abs(gf + ge + gi)) / scale
-
-
 class SearchResult(NamedTuple):
     ctrl: np.ndarray  # (S, 12, Np)
     init_ctrl: np.ndarray
@@ -169,10 +145,11 @@ class SearchResult(NamedTuple):
     violation: dict  # group -> (S,) own unit, at the via points
     dense_violation: dict  # group -> (S,) between the via points too
     max_violation: np.ndarray  # (S,)
-    converged: np.ndarray  # (S,) bool
+    converged: np.ndarray  # (S,) bool: certified local minimum (certify.certify)
     failed: np.ndarray
-    stationarity: np.ndarray  # (S,) scaled KKT stationarity (kkt_stationarity)
-    solver: S.ALResult
+    certificate: Certificate  # (S,) each field
+    stopped_on_test: np.ndarray  # (S,) bool: the solver ended on its own certificate test
+    solver: S.Result
     n_ik_ok: int
     compile_s: float
     solve_s: float
@@ -184,13 +161,13 @@ def global_search(
     n_starts: int,
     seed: int,
     strategy: str,
-    dtype: str = "float32",
-    settings: S.ALSettings | None = None,
+    dtype: str = "float64",
+    settings: S.Settings | None = None,
     log=print,
     progress: bool = True,
     warm_ctrl=None,
 ) -> SearchResult:
-    """Random starts -> guesses -> one vmapped augmented-Lagrangian solve -> float64 assessment.
+    """Random starts -> guesses -> one vmapped augmented-Lagrangian solve -> float64 certificate.
 
     ``warm_ctrl`` (M, 12, Np), M <= n_starts, replaces the first M random guesses (warm starts,
     e.g. a neighbouring gait's optima); the batch keeps its static size n_starts.
@@ -204,8 +181,8 @@ def global_search(
         init_ctrl = init_ctrl.at[:m].set(jnp.asarray(warm_ctrl[:m], init_ctrl.dtype))
     x0 = problem.x_of(init_ctrl)
     log(
-        f"  {strategy} guesses: {n_starts} starts ({int(n_ok)} of {3 * n_starts} random pelvis "
-        f"poses solved the IK), {time.perf_counter() - t0:.1f} s"
+        f"  {strategy} guesses: {n_starts} starts ({int(n_ok)} solved the IK within "
+        f"{guess.POSE_TRIES} random pelvis poses), {time.perf_counter() - t0:.1f} s"
     )
     t1 = time.perf_counter()
     state = start_all(problem, x0, settings)
@@ -214,44 +191,41 @@ def global_search(
     compile_s = time.perf_counter() - t1
     log(f"  compiled the batched solve in {compile_s:.1f} s; solving...")
     t2 = time.perf_counter()
-    bar = Progress(n_starts, settings.max_outer) if progress else None
+    bar = Progress(n_starts, settings.max_evals) if progress else None
     chunk = 0
     while True:
         chunk += CHUNK_EVALS
         state = jax.block_until_ready(compiled(state, jnp.asarray(chunk, jnp.int32)))
         done = np.asarray(state.done)
         if bar is not None:
-            feasible = ~np.asarray(state.failed) & (np.asarray(state.viol) <= settings.feas_tol)
-            best = np.inf
-            if feasible.any():
-                best = float(np.min(np.asarray(exact_costs(problem, state.x))[feasible]))
             bar.update(
-                np.asarray(state.n_outer),
                 np.asarray(state.n_evals),
                 done,
-                feasible,
-                best,
+                np.asarray(state.converged),
+                np.asarray(state.failed),
                 final=bool(done.all()),
             )
         if done.all():
             break
-    res = S.al_result(state)
+    res = S.result(state)
     solve_s = time.perf_counter() - t2
     ctrl = problem.ctrl(res.x.astype(jnp.float64))
     cost, viol, dense = assess(problem, ctrl)
     viol = {k: np.asarray(v) for k, v in viol.items()}
     dense = {k: np.asarray(v) for k, v in dense.items()}
     max_v = np.max(np.stack(list(viol.values())), 0)
-    x64 = res.x.astype(jnp.float64)
-    stat = np.asarray(
-        jax.vmap(lambda *a: kkt_stationarity(problem, *a))(
-            x64, res.lam_eq.astype(jnp.float64), res.lam_in.astype(jnp.float64)
-        )
+    c = problem.case.solver
+    t3 = time.perf_counter()
+    cert, lam_eq, lam_in = certify_kkt_point(
+        problem, res.x, res.lam_eq, res.lam_in, tol=c.tol, stat_tol=c.stat_tol, comp_tol=c.comp_tol
+    )
+    log(
+        f"  certified {int(cert.certified.sum())} of {n_starts} starts in float64 "
+        f"({time.perf_counter() - t3:.1f} s)"
     )
     failed = np.asarray(res.failed) | ~np.isfinite(np.asarray(cost))
-    # Converged: every group holds to `tol` in its own unit at the via points, the scaled KKT
-    # stationarity passes, and the start did not fail.
-    converged = ~failed & (max_v <= problem.case.solver.tol) & (stat <= STAT_TOL)
+    # Converged: certified in float64 by the same rule any outside solver is judged by.
+    converged = ~failed & np.asarray(cert.certified)
     cost = np.where(failed, np.nan, np.asarray(cost))
     return SearchResult(
         np.asarray(ctrl),
@@ -262,8 +236,9 @@ def global_search(
         max_v,
         converged,
         failed,
-        stat,
-        res,
+        cert,
+        np.asarray(res.converged),
+        res._replace(lam_eq=lam_eq, lam_in=lam_in),
         int(n_ok),
         compile_s,
         solve_s,
@@ -409,10 +384,13 @@ def run_case(
         init_ctrl=r.init_ctrl,
         init=origin,
         failed=r.failed,
-        fun_evals=np.asarray(r.solver.n_fun_evals),
+        evaluations=np.asarray(r.solver.n_evals),
         outer=np.asarray(r.solver.n_outer),
-        stationarity=r.stationarity,
-        solver_stationarity=np.asarray(r.solver.stationarity),
+        stopped_on_test=r.stopped_on_test,
+        stationarity=np.asarray(r.certificate.stationarity),
+        complementarity=np.asarray(r.certificate.complementarity),
+        lam_eq=np.asarray(r.solver.lam_eq),
+        lam_in=np.asarray(r.solver.lam_in),
         **{f"violation_{k}": v for k, v in r.violation.items()},
     )
     io.write_npz(folder / "best.npz", **traj)
@@ -466,6 +444,12 @@ def run_case(
             ),
         },
         "n_failed": int(r.failed.sum()),
+        "n_stopped_on_test": int(r.stopped_on_test.sum()),
+        "n_stopped_on_budget": int((~r.stopped_on_test & ~r.failed).sum()),
+        "certificate_of_best": {
+            k: float(np.asarray(getattr(r.certificate, k))[pick])
+            for k in ("stationarity", "complementarity", "max_violation", "s_d", "s_c")
+        },
         "ik_solved": r.n_ik_ok,
         "constraint_margins": margins,
         "trajectory_index": pick,
@@ -492,7 +476,8 @@ def run_case(
             "iterations": {
                 "outer": int(np.asarray(r.solver.n_outer).sum()),
                 "inner": int(np.asarray(r.solver.n_inner).sum()),
-                "fun_evals_max": int(np.asarray(r.solver.n_fun_evals).max()),
+                "evaluations": int(np.asarray(r.solver.n_evals).sum()),
+                "evaluations_max": int(np.asarray(r.solver.n_evals).max()),
             },
             "per_start_s": wall / case.n_starts,
             "per_converged_s": wall / n_conv if n_conv else None,
@@ -578,7 +563,7 @@ def bench_search(config="sweeps/paper.toml", starts=None, out="results/bench/sea
         "solve_s": r.solve_s,
         "per_start_s": wall / case.n_starts,
         "per_converged_s": wall / n if n else None,
-        "fun_evals_max": int(np.asarray(r.solver.n_fun_evals).max()),
+        "evaluations_max": int(np.asarray(r.solver.n_evals).max()),
         "device": str(jax.devices()[0]),
         "cores": len(__import__("os").sched_getaffinity(0)),
         "paper_s_per_start": 1800.0,

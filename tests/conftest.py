@@ -18,3 +18,13 @@ def biped():
     from jaxwalk.robot import load_robot
 
     return load_robot("biped12")
+
+
+@pytest.fixture(scope="session")
+def paper(biped):
+    """The paper's case (defaults: Np 12, 48 via points), shared so that its compiled functions
+    (`certify.jacobian` is cached per problem) compile once per test session."""
+    from jaxwalk.config import CaseConfig
+    from jaxwalk.problem import make_problem
+
+    return make_problem(biped, CaseConfig(name="paper"))

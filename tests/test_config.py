@@ -57,7 +57,7 @@ def test_defaults_resolve(tmp_path):
     assert (case.stride, case.width, case.step_time) == (0.30, 0.18, 0.8)
     assert (case.n_ctrl, case.n_via, case.n_starts, case.init) == (12, 48, 500, "arc")
     assert case.constraints.friction == 0.6 and case.constraints.knee_range is None
-    assert case.solver.dtype == "float32" and case.solver.cost_samples == 401
+    assert case.solver.dtype == "float64" and case.solver.cost_samples == 401
 
 
 def test_file_without_cases_is_one_case_named_after_it(tmp_path):

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxwalk import certify, spline
 from jaxwalk import problem as P
-from jaxwalk import spline
 from jaxwalk.config import CaseConfig
 from jaxwalk.dynamics import stance_dynamics
 
@@ -57,6 +57,12 @@ def test_virtual_floor_shape(prob):
     assert f(0.0) == pytest.approx(hc)  # between them
     assert f(c.stride + front + m + ramp / 2) == pytest.approx(hc / 2, rel=1e-4)  # on the ramp
     assert f(0.0, 0.3) == pytest.approx(hc)
+    # continuously differentiable: zero slope where the ramp meets the footprint and the top
+    h = 1e-5
+    for x0 in (c.stride + front + m, c.stride + front + m + ramp):
+        assert abs(f(x0 + h) - f(x0 - h)) / (2 * h) < 1e-3 * hc / ramp
+    mid = c.stride + front + m + ramp / 2
+    assert (f(mid + h) - f(mid - h)) / (2 * h) == pytest.approx(1.5 * hc / ramp, rel=1e-3)
 
 
 def test_constraint_groups_have_the_right_sign_and_unit(prob):
@@ -65,23 +71,30 @@ def test_constraint_groups_have_the_right_sign_and_unit(prob):
     g = P.groups(prob, ev)
     assert set(g) == set(P.GROUPS)
     nv = prob.case.n_via
-    assert g["joint_angle"].shape == (nv * 24,) and g["zmp"].shape == (nv * 4,)
+    # the t = 0 angle rows mirror the t_f rows (symmetric limits) and are left out
+    assert g["joint_angle"].shape == ((nv - 1) * 24,) and g["zmp"].shape == (nv * 4,)
+    assert g["floor"].shape == ((nv - 2) * len(prob.robot.sole_corners),)
+    assert g["swing_position"].shape == (3,)  # at t_f only
     # ZMP group agrees with the ZMP of stance_dynamics
     q, qd, qdd = spline.evaluate(ctrl, prob.via_basis)
     zmp = np.asarray(stance_dynamics(prob.robot, q, qd, qdd, "left").zmp)
     rear, front, hw = prob.robot.sole_rect
     mz = prob.case.constraints.zmp_margin
-    np.testing.assert_allclose(np.asarray(g["zmp"][:nv]), zmp[:, 0] - (front - mz), atol=1e-9)
-    # moving a joint beyond its limit shows up in joint_angle, by exactly the excess
+    zmp_rows = np.asarray(g["zmp"]).reshape(nv, 4)  # rows sample by sample
+    np.testing.assert_allclose(zmp_rows[:, 0], zmp[:, 0] - (front - mz), atol=1e-9)
+    # moving a joint beyond its limit shows up in joint_angle, by exactly the excess (after
+    # t = 0, whose rows are those of t_f for a periodic step)
     bad = ctrl.at[3].add(5.0)
     v = P.violations(prob, bad)
     assert float(v["joint_angle"]) == pytest.approx(
-        float(jnp.max(spline.evaluate(bad, prob.via_basis)[0][:, 3])) - prob.angle_limit[3, 1],
+        float(jnp.max(spline.evaluate(bad, prob.via_basis)[0][1:, 3])) - prob.angle_limit[3, 1],
         rel=1e-9,
     )
     # the NLP scales groups and keeps its shapes
     f, ceq, cin = jax.jit(P.nlp(prob))(prob.x_of(ctrl))
-    assert ceq.shape == (24,) and cin.ndim == 1 and np.isfinite(float(f))
+    assert ceq.shape == (12,) and cin.ndim == 1 and np.isfinite(float(f))
+    rows = P.nlp_rows(prob)
+    assert rows["eq"].shape == ceq.shape and rows["in"].shape == cin.shape
 
 
 def test_knee_range_override(biped):
@@ -91,3 +104,80 @@ def test_knee_range_override(biped):
     )
     prob = P.make_problem(biped, case)
     np.testing.assert_allclose(prob.angle_limit[[3, 9]], [[0.2, 1.5]] * 2)
+
+
+def _random_points(problem, n, seed=0):
+    from jaxwalk.guess import initial_guesses
+
+    ctrl, _ = initial_guesses(problem, jax.random.PRNGKey(seed), n, "arc", jnp.float64)
+    rng = np.random.default_rng(seed)
+    return problem.x_of(ctrl) + 0.05 * rng.standard_normal((n, problem.n_free))
+
+
+def test_constraint_jacobian_is_well_posed(paper):
+    """No duplicated or dependent rows: the 12 equalities have full rank at random points (the
+    t = 0 swing-pose rows, mirror copies of the t_f rows under the periodic parameterisation,
+    are gone), and no two rows of the whole Jacobian are parallel with the same sign (upper and
+    lower bounds of one quantity are antiparallel, which is fine)."""
+    jac = certify.jacobian(paper)
+    for x in _random_points(paper, 3):
+        _, c_eq, c_in, _, j_eq, j_in = (np.asarray(a) for a in jac(x))
+        assert c_eq.shape == (12,)
+        s = np.linalg.svd(j_eq, compute_uv=False)
+        assert s[-1] > 1e-6 * s[0], s
+        j = np.concatenate([j_eq, j_in])
+        u = j / np.linalg.norm(j, axis=1, keepdims=True)
+        cos = u @ u.T
+        np.fill_diagonal(cos, 0.0)
+        assert cos.max() < 1 - 1e-9
+
+
+def test_nlp_jacobian_matches_forward_mode(paper):
+    x = _random_points(paper, 1, seed=1)[0]
+    fun = P.nlp(paper)
+    f, c_eq, c_in, g, j_eq, j_in = certify.jacobian(paper)(x)
+    je, ji = jax.jacfwd(lambda x: fun(x)[1:])(x)
+    np.testing.assert_allclose(g, jax.grad(lambda x: fun(x)[0])(x), rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(j_eq, je, rtol=1e-10, atol=1e-9)
+    np.testing.assert_allclose(j_in, ji, rtol=1e-10, atol=1e-8)
+
+
+def test_gradient_matches_finite_differences(paper):
+    """The NLP's exact derivatives against central differences in float64."""
+    x = _random_points(paper, 1, seed=2)[0]
+    fun = jax.jit(P.nlp(paper))
+    _, _, c_in, g, _, j_in = certify.jacobian(paper)(x)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        d = rng.standard_normal(x.shape)
+        h = 1e-6
+        fp, _, cp = fun(x + h * d)
+        fm, _, cm = fun(x - h * d)
+        np.testing.assert_allclose((fp - fm) / (2 * h), g @ d, rtol=1e-5)
+        fd = (cp - cm) / (2 * h)
+        np.testing.assert_allclose(fd, j_in @ d, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
+
+
+def test_structured_model_matches_dense(paper):
+    """nlp_model (state-space products) equals the dense Jacobian model on every product."""
+    from jaxwalk.solver import dense_model
+
+    x = _random_points(paper, 1, seed=3)[0]
+    model, dense = P.nlp_model(paper), dense_model(P.nlp(paper))
+    lin, dl = jax.jit(model.linearize)(x), jax.jit(dense.linearize)(x)
+    rng = np.random.default_rng(1)
+    w_eq = rng.standard_normal(lin.c_eq.shape)
+    w_in = rng.uniform(0, 1, lin.c_in.shape) * (rng.uniform(size=lin.c_in.shape) > 0.8)
+    _, d1, _ = model.phi(lin.power)
+    v = jax.jit(model.vjp)(lin, d1, w_eq, w_in)
+    np.testing.assert_allclose(v, dense.vjp(dl, 1.0, w_eq, w_in), rtol=1e-9, atol=1e-9)
+    s = rng.standard_normal(x.shape)
+    dp, de, di = jax.jit(model.jvp)(lin, s)
+    _, de2, di2 = dense.jvp(dl, s)
+    np.testing.assert_allclose(de, de2, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(di, di2, rtol=1e-9, atol=1e-8)
+    np.testing.assert_allclose(float(jnp.sum(d1 * dp)), float(dense.jvp(dl, s)[0]), rtol=1e-9)
+    zero = jnp.zeros_like(lin.power)
+    h = jax.jit(model.gram)(lin, zero, 2.0 * jnp.ones_like(lin.c_eq), 3.0 * (w_in > 0))
+    h2 = dense.gram(dl, 0.0, 2.0 * jnp.ones_like(lin.c_eq), 3.0 * (w_in > 0))
+    np.testing.assert_allclose(h, h2, rtol=1e-9, atol=1e-6 * float(jnp.abs(h2).max()))

@@ -1,4 +1,6 @@
-"""Tests of the augmented-Lagrangian solver on problems with known constrained optima."""
+"""Tests of the augmented-Lagrangian solver on problems with known constrained optima, including
+degenerate ones (dependent active constraints, as the walking NLP had before its rows were
+deduplicated)."""
 
 from __future__ import annotations
 
@@ -10,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxwalk.solver import ALResult, ALSettings, al_minimize, augmented_lagrangian
+from jaxwalk.solver import Result, Settings, dense_model, merit, minimize
 
 F64 = jnp.float64
 
@@ -227,17 +229,65 @@ def _problems() -> list[Problem]:
     ]
 
 
+def dependent_rows(x, args):
+    """Two active rows that are the same constraint (2 x the other): LICQ fails, MFCQ holds, the
+    multipliers are not unique (lam_1 + 2 lam_2 = 3); the optimum is (0.5, 0.5)."""
+    f = (x[0] - 2.0) ** 2 + (x[1] - 2.0) ** 2
+    return f, _empty(x), jnp.array([x[0] + x[1] - 1.0, 2.0 * x[0] + 2.0 * x[1] - 2.0])
+
+
+def nearly_dependent(x, args):
+    """Active rows 1e-6 apart in direction, scaled by 1e3 (as stiff as a ZMP row): the optimum
+    is the projection of (2, 2) onto the second line; the first row is inactive by ~5e-7."""
+    eps = 1e-6
+    f = (x[0] - 2.0) ** 2 + (x[1] - 2.0) ** 2
+    c = jnp.array([x[0] + x[1] - 1.0, x[0] + (1.0 + eps) * x[1] - 1.0])
+    return f, _empty(x), 1e3 * c
+
+
+def _nearly_dependent_solution():
+    a = np.array([1.0, 1.0 + 1e-6])
+    p = np.array([2.0, 2.0])
+    x = p - (a @ p - 1.0) / (a @ a) * a
+    return x, float(np.sum((x - p) ** 2))
+
+
 PROBLEMS = _problems()
-SETTINGS = ALSettings(max_outer=30, max_inner=100, stat_tol=1e-6, feas_tol=1e-6)
+_nx, _nf = _nearly_dependent_solution()
+DEGENERATE = [
+    Problem(
+        "dependent_rows",
+        dependent_rows,
+        np.array([[0.0, 0.0], [3.0, -1.0], [-2.0, 4.0]]),
+        np.array([0.5, 0.5]),
+        4.5,
+        None,
+        None,
+    ),
+    Problem(
+        "nearly_dependent_stiff",
+        nearly_dependent,
+        np.array([[0.0, 0.0], [3.0, -1.0], [-2.0, 4.0]]),
+        _nx,
+        _nf,
+        None,
+        None,
+    ),
+]
+SETTINGS = Settings(max_evals=300, max_outer=40, max_inner=100, stat_tol=1e-6, feas_tol=1e-6)
 
 
-def _solve_batch(prob: Problem, settings: ALSettings, dtype=F64) -> ALResult:
+def _model(prob: Problem):
+    return dense_model(lambda x: prob.fun(x, prob.args))
+
+
+def _solve_batch(prob: Problem, settings: Settings, dtype=F64) -> Result:
     x0s = jnp.asarray(prob.x0s, dtype)
-    solve = jax.jit(jax.vmap(lambda x0: al_minimize(prob.fun, x0, settings, prob.args)))
-    return solve(x0s)
+    model = _model(prob)
+    return jax.jit(jax.vmap(lambda x0: minimize(model, x0, settings)))(x0s)
 
 
-@pytest.mark.parametrize("prob", PROBLEMS, ids=[p.name for p in PROBLEMS])
+@pytest.mark.parametrize("prob", PROBLEMS + DEGENERATE, ids=[p.name for p in PROBLEMS + DEGENERATE])
 def test_known_optimum(prob: Problem):
     res = _solve_batch(prob, SETTINGS)
     n_starts = prob.x0s.shape[0]
@@ -248,17 +298,27 @@ def test_known_optimum(prob: Problem):
         assert not bool(res.failed[i]), msg
         assert float(res.max_violation[i]) <= SETTINGS.feas_tol, msg
         assert float(res.stationarity[i]) <= SETTINGS.stat_tol, msg
+        assert float(res.complementarity[i]) <= SETTINGS.comp_tol, msg
         np.testing.assert_allclose(res.x[i], prob.x_star, atol=prob.x_tol, err_msg=msg)
         np.testing.assert_allclose(float(res.f[i]), prob.f_star, atol=1e-4, rtol=1e-6, err_msg=msg)
         if prob.lam_eq is not None:
             np.testing.assert_allclose(res.lam_eq[i], prob.lam_eq, atol=1e-3, err_msg=msg)
         if prob.lam_in is not None:
             np.testing.assert_allclose(res.lam_in[i], prob.lam_in, atol=1e-3, err_msg=msg)
-        assert int(res.n_fun_evals[i]) > 0
+        assert int(res.n_evals[i]) > 0
         assert int(res.n_outer[i]) >= 1
 
 
-def test_augmented_lagrangian_formula():
+def test_dependent_rows_multipliers_balance():
+    """With dependent rows the multipliers are not unique, but any that the solver returns must
+    balance the gradient: lam_1 + 2 lam_2 = 3, both >= 0."""
+    res = _solve_batch(DEGENERATE[0], SETTINGS)
+    lam = np.asarray(res.lam_in)
+    assert np.all(lam >= 0)
+    np.testing.assert_allclose(lam[:, 0] + 2 * lam[:, 1], 3.0, atol=1e-4)
+
+
+def test_merit_formula():
     f = jnp.asarray(1.5)
     c_eq = jnp.array([0.3, -0.2])
     c_in = jnp.array([-1.0, 0.5, 0.0])
@@ -271,13 +331,13 @@ def test_augmented_lagrangian_formula():
         + 5.0 * (0.09 + 0.04)
         + ((max(0.0, 3.0 - 10.0) ** 2 - 9.0) + (5.0**2 - 0.0) + (1.0 - 1.0)) / 20.0
     )
-    np.testing.assert_allclose(
-        float(augmented_lagrangian(f, c_eq, c_in, lam_eq, lam_in, mu)), ref, rtol=1e-12
-    )
-    # gradient w.r.t. the constraints gives the first-order multiplier update
-    g_eq, g_in = jax.grad(augmented_lagrangian, argnums=(1, 2))(f, c_eq, c_in, lam_eq, lam_in, mu)
-    np.testing.assert_allclose(g_eq, lam_eq + mu * c_eq, rtol=1e-12)
-    np.testing.assert_allclose(g_in, jnp.maximum(0.0, lam_in + mu * c_in), rtol=1e-12)
+    psi, w_eq, w_in = merit(f, c_eq, c_in, lam_eq, lam_in, mu)
+    np.testing.assert_allclose(float(psi), ref, rtol=1e-12)
+    # the weights are the gradient with respect to the constraints: the multiplier update
+    g_eq, g_in = jax.grad(lambda a, b: merit(f, a, b, lam_eq, lam_in, mu)[0], (0, 1))(c_eq, c_in)
+    np.testing.assert_allclose(g_eq, w_eq, rtol=1e-12)
+    np.testing.assert_allclose(g_in, w_in, rtol=1e-12)
+    np.testing.assert_allclose(w_in, jnp.maximum(0.0, lam_in + mu * c_in), rtol=1e-12)
 
 
 def _poisoned_hs71(x, mode):
@@ -289,7 +349,7 @@ def _poisoned_hs71(x, mode):
 
 
 def _nan_region_hs71(x, args):
-    # undefined (NaN) for x4 > 3, a region the line search must back away from
+    # undefined (NaN) for x4 > 3, a region the steps must back away from
     f, c_eq, c_in = hs71(x, None)
     return jnp.where(x[3] > 3.0, jnp.nan, f), c_eq, c_in
 
@@ -301,7 +361,11 @@ def test_nan_start_is_isolated():
     )
     mode = jnp.array([0, 1, 0, 2])
     s = SETTINGS._replace(x_max=1e6)
-    batch = jax.jit(jax.vmap(lambda x0, p: al_minimize(_poisoned_hs71, x0, s, p)))(x0s, mode)
+
+    def one(x0, p):
+        return minimize(dense_model(lambda x: _poisoned_hs71(x, p)), x0, s)
+
+    batch = jax.jit(jax.vmap(one))(x0s, mode)
     # NaN at the start: failed and frozen at x0
     assert bool(batch.failed[1]) and not bool(batch.converged[1])
     np.testing.assert_array_equal(batch.x[1], x0s[1])
@@ -311,24 +375,25 @@ def test_nan_start_is_isolated():
     assert float(jnp.max(jnp.abs(batch.x[3]))) <= s.x_max
     assert int(batch.n_inner[3]) > 0
     # the healthy starts give exactly what they give when solved alone
-    solo = jax.jit(lambda x0, p: al_minimize(_poisoned_hs71, x0, s, p))
+    solo = jax.jit(one)
     for i in (0, 2):
-        one = solo(x0s[i], mode[i])
-        assert bool(batch.converged[i]) and bool(one.converged)
+        alone = solo(x0s[i], mode[i])
+        assert bool(batch.converged[i]) and bool(alone.converged)
         assert not bool(batch.failed[i])
         for name in ("x", "f", "lam_eq", "lam_in", "penalty"):
             np.testing.assert_allclose(
-                getattr(batch, name)[i], getattr(one, name), rtol=1e-8, atol=1e-10, err_msg=name
+                getattr(batch, name)[i], getattr(alone, name), rtol=1e-8, atol=1e-10, err_msg=name
             )
-        for name in ("n_fun_evals", "n_inner", "n_outer"):
-            assert int(getattr(batch, name)[i]) == int(getattr(one, name)), name
+        for name in ("n_evals", "n_inner", "n_outer"):
+            assert int(getattr(batch, name)[i]) == int(getattr(alone, name)), name
         assert np.all(np.isfinite(np.asarray(batch.lam_in[i])))
         np.testing.assert_allclose(batch.x[i], PROBLEMS[4].x_star, atol=1e-3)
 
 
 def test_nan_region_is_avoided():
     x0 = jnp.asarray([1.0, 5.0, 5.0, 1.0], F64)
-    res = jax.jit(lambda x0: al_minimize(_nan_region_hs71, x0, SETTINGS))(x0)
+    model = dense_model(lambda x: _nan_region_hs71(x, None))
+    res = jax.jit(lambda x0: minimize(model, x0, SETTINGS))(x0)
     assert bool(res.converged) and not bool(res.failed)
     np.testing.assert_allclose(res.x, PROBLEMS[4].x_star, atol=1e-3)
 
@@ -338,9 +403,10 @@ def _infeasible(x, args):
 
 
 def test_infeasible_not_converged():
-    s = ALSettings(max_outer=15, max_inner=50)
+    s = Settings(max_evals=200, max_outer=15, max_inner=50)
     x0s = jnp.asarray([[0.3], [-2.0], [5.0]], F64)
-    res = jax.jit(jax.vmap(lambda x0: al_minimize(_infeasible, x0, s)))(x0s)
+    model = dense_model(lambda x: _infeasible(x, None))
+    res = jax.jit(jax.vmap(lambda x0: minimize(model, x0, s)))(x0s)
     assert not np.any(np.asarray(res.converged))
     assert np.all(np.asarray(res.max_violation) > 0.5)
     assert np.all(np.isfinite(np.asarray(res.x)))
@@ -351,97 +417,50 @@ def _unbounded(x, args):
 
 
 def test_unbounded_fails():
-    s = ALSettings(max_outer=5, max_inner=200, x_max=1e6)
-    res = jax.jit(lambda x0: al_minimize(_unbounded, x0, s))(jnp.zeros(3, F64))
+    s = Settings(max_evals=500, max_outer=5, max_inner=200, x_max=1e6)
+    model = dense_model(lambda x: _unbounded(x, None))
+    res = jax.jit(lambda x0: minimize(model, x0, s))(jnp.zeros(3, F64))
     assert bool(res.failed) and not bool(res.converged)
     assert np.all(np.isfinite(np.asarray(res.x)))
 
 
 def test_unconstrained_rosenbrock():
-    def rosen(x, args):
+    def rosen(x):
         return jnp.sum(100.0 * (x[1:] - x[:-1] ** 2) ** 2 + (1 - x[:-1]) ** 2), _empty(x), _empty(x)
 
-    res = jax.jit(lambda x0: al_minimize(rosen, x0, SETTINGS))(jnp.zeros(5, F64))
+    res = jax.jit(lambda x0: minimize(dense_model(rosen), x0, SETTINGS))(jnp.zeros(5, F64))
     assert bool(res.converged)
     np.testing.assert_allclose(res.x, np.ones(5), atol=1e-4)
 
 
-@pytest.mark.parametrize("x64", [False, True], ids=["x64_off", "x64_on"])
-def test_float32(x64: bool):
-    prob = PROBLEMS[4]  # hs71
-    s = ALSettings(max_outer=30, max_inner=100, feas_tol=1e-3, stat_tol=1e-3)
-    with jax.enable_x64(x64):
-        res = _solve_batch(prob, s, dtype=jnp.float32)
-    assert res.x.dtype == jnp.float32 and res.f.dtype == jnp.float32
-    assert res.lam_in.dtype == jnp.float32
-    assert np.all(np.asarray(res.converged)), res
-    assert not np.any(np.asarray(res.failed))
-    assert np.all(np.asarray(res.max_violation) <= s.feas_tol)
-    np.testing.assert_allclose(res.x, np.broadcast_to(prob.x_star, res.x.shape), atol=2e-2)
-    np.testing.assert_allclose(res.f, prob.f_star, rtol=1e-3)
-
-
-@pytest.mark.parametrize("inner", ["optax_zoom", "optax_backtracking"])
-def test_alternative_inner_minimisers(inner):
-    prob = PROBLEMS[3]  # hs35
-    s = SETTINGS._replace(inner=inner)
-    res = _solve_batch(prob, s)
-    assert np.all(np.asarray(res.converged)), res
-    np.testing.assert_allclose(res.x, np.broadcast_to(prob.x_star, res.x.shape), atol=1e-3)
-
-
-def test_reset_memory_option():
-    prob = PROBLEMS[4]
-    res = _solve_batch(prob, SETTINGS._replace(keep_memory=False))
-    assert np.all(np.asarray(res.converged))
-    np.testing.assert_allclose(res.x, np.broadcast_to(prob.x_star, res.x.shape), atol=1e-3)
-
-
-def test_bad_settings():
-    with pytest.raises(ValueError):
-        al_minimize(hs6, jnp.zeros(2), ALSettings(inner="adam"))
-
-
-def test_fun_traced_once_with_gradient():
-    """One traced copy of fun's gradient in the default solver (plus one shape probe)."""
-    n_traces = {"n": 0}
-
-    def fun(x, args):
-        n_traces["n"] += 1
-        return hs71(x, args)
-
-    x0s = jnp.asarray(PROBLEMS[4].x0s, F64)
-    jax.jit(jax.vmap(lambda x0: al_minimize(fun, x0, SETTINGS))).lower(x0s)
-    assert n_traces["n"] <= 2  # jax.eval_shape + the single value_and_grad in the loop body
-
-
-def test_static_jit_and_eval_cap():
-    solve = jax.jit(al_minimize, static_argnums=(0, 2))
-    s = SETTINGS._replace(max_fun_evals=7)
-    res = solve(hs71, jnp.asarray([1.0, 5.0, 5.0, 1.0], F64), s)
-    assert int(res.n_fun_evals) == 7 and not bool(res.converged) and not bool(res.failed)
+def test_budget_ends_uncertified():
+    model = _model(PROBLEMS[4])
+    s = SETTINGS._replace(max_evals=7)
+    res = jax.jit(lambda x0: minimize(model, x0, s))(jnp.asarray([1.0, 5.0, 5.0, 1.0], F64))
+    assert int(res.n_evals) == 7 and not bool(res.converged) and not bool(res.failed)
     assert np.all(np.isfinite(np.asarray(res.x)))
 
 
 def test_resumable_solve_in_chunks_equals_one_solve():
-    """al_init / al_resume / al_result in chunks of evaluations give al_minimize's answer."""
-    from jaxwalk.solver import ALSettings, al_init, al_minimize, al_result, al_resume
+    """init / resume / result in chunks of evaluations give minimize's answer."""
+    from jaxwalk.solver import init, result, resume
 
-    def fun(x, args=None):
+    def fun(x):
         return ((1 - x[0]) ** 2, jnp.array([10 * (x[1] - x[0] ** 2)]), jnp.zeros((0,)))
 
-    s = ALSettings(max_outer=20, max_inner=50, feas_tol=1e-8, stat_tol=1e-8)
+    model = dense_model(fun)
+    s = Settings(max_evals=300, max_outer=20, max_inner=50, feas_tol=1e-8, stat_tol=1e-8)
     x0 = jnp.array([[-1.2, 1.0], [0.5, 0.5]])
-    whole = jax.vmap(lambda x: al_minimize(fun, x, s))(x0)
-    state = jax.vmap(lambda x: al_init(fun, x, s))(x0)
-    resume = jax.jit(jax.vmap(lambda st, u: al_resume(fun, st, u, s), in_axes=(0, None)))
+    whole = jax.vmap(lambda x: minimize(model, x, s))(x0)
+    state = jax.vmap(lambda x: init(model, x, s))(x0)
+    step = jax.jit(jax.vmap(lambda st, u: resume(model, st, u, s), in_axes=(0, None)))
     until = 0
     for _ in range(1000):
         until += 7
-        state = resume(state, until)
+        state = step(state, until)
         if bool(jnp.all(state.done)):
             break
-    chunked = al_result(state)
+    chunked = result(state)
     np.testing.assert_array_equal(np.asarray(chunked.x), np.asarray(whole.x))
-    np.testing.assert_array_equal(np.asarray(chunked.n_fun_evals), np.asarray(whole.n_fun_evals))
+    np.testing.assert_array_equal(np.asarray(chunked.n_evals), np.asarray(whole.n_evals))
     assert bool(jnp.all(chunked.converged))

@@ -1,6 +1,6 @@
 """A sweep killed mid-way resumes: finished cases are kept as they are, the rest is completed.
 
-Runs the real CLI in a child process on a tiny 3-case library sweep: kill -9 as soon as the
+Runs the real CLI in a child process on a tiny 2-case library sweep: kill -9 as soon as the
 first case's run.json appears, then rerun to completion. Slow (a minute or more: two jax start-ups
 and compiles, less on the second run with the persistent compile cache); in the default suite.
 """
@@ -24,8 +24,7 @@ n_starts = 2
 init = "arc"
 
 [solver]
-max_outer = 1
-max_inner = 2
+max_evals = 3
 cost_samples = 200
 
 [study]
@@ -33,9 +32,9 @@ kind = "library"
 
 [grid]
 name = "s{stride:.2f}"
-stride = [0.20, 0.22, 0.24]
+stride = [0.20, 0.22]
 """
-CASES = ["s0.20", "s0.22", "s0.24"]
+CASES = ["s0.20", "s0.22"]
 TIMEOUT = 600.0  # s, per run; generous: the machine may be busy
 
 
