@@ -157,3 +157,227 @@ def _bench_mjx(robot, q, qd, qdd, repeats, c_s, cores) -> dict:
 def main_dynamics(args) -> int:
     bench_dynamics(starts=args.starts, via=args.via, repeats=args.repeats, out=args.out)
     return 0
+
+
+# ---------------------------------------- peers: the same starts and NLP for outside solvers
+
+
+def peer_starts(config: str, starts: int):
+    """The problem of the sweep file's first case and its first `starts` initial guesses
+    (float64, the search's own guesses: start i is the same in any batch)."""
+    import dataclasses
+
+    from jaxwalk.config import load_sweep
+    from jaxwalk.search import initial_guesses, prepare
+
+    case = dataclasses.replace(load_sweep(config)[0], n_starts=starts, name="peers")
+    problem = prepare(case, config)
+    ctrl, _ = initial_guesses(problem, jax.random.PRNGKey(case.seed), starts, case.init, "float64")
+    return problem, np.asarray(problem.x_of(ctrl))
+
+
+def run_peer(problem, x0, solver: str, folder: Path, max_time: float) -> None:
+    """Solve every start with an outside solver, one at a time; each result is written to
+    folder/<solver>_<i>.npz as it finishes, and a rerun skips the starts already there."""
+    from jaxwalk import peers
+
+    folder.mkdir(parents=True, exist_ok=True)
+    run = {"ipopt": peers.ipopt, "slsqp": peers.slsqp}[solver]
+    peers.compile_functions(problem, x0[0])
+    for i, x in enumerate(x0):
+        path = folder / f"{solver}_{i}.npz"
+        if path.is_file():
+            continue
+        r = run(problem, x, max_time=max_time)
+        print(f"  {solver} start {i}: {r.status}, {r.iterations} iterations, {r.time_s:.0f} s")
+        io.write_npz(
+            path,
+            x=r.x,
+            lam_eq=r.lam_eq if r.lam_eq is not None else np.zeros(0),
+            lam_in=r.lam_in if r.lam_in is not None else np.zeros(0),
+            has_multipliers=r.lam_eq is not None,
+            iterations=r.iterations,
+            time_s=r.time_s,
+            status=r.status,
+            max_time=max_time,
+        )
+
+
+def _jaxwalk_starts(problem, x0, folder: Path) -> None:
+    """jaxwalk's batched solver on the same starts, all at once (its way of running), timed as
+    CPU seconds of this process (every core it used) and wall seconds."""
+    from jaxwalk import search
+
+    settings = search.settings_of(problem.case)
+    x = jnp.asarray(x0, jnp.float64)
+    state = search.start_all(problem, x, settings)
+    until = jnp.asarray(settings.max_evals, jnp.int32)
+    t = time.perf_counter()
+    compiled = search.resume_all.lower(problem, state, until, settings).compile()
+    compile_s = time.perf_counter() - t
+    t, c = time.perf_counter(), time.process_time()
+    state = jax.block_until_ready(compiled(state, until))
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
+    r = search.S.result(state)
+    for i in range(len(x0)):
+        io.write_npz(
+            folder / f"jaxwalk_{i}.npz",
+            x=np.asarray(r.x[i]),
+            lam_eq=np.asarray(r.lam_eq[i]),
+            lam_in=np.asarray(r.lam_in[i]),
+            has_multipliers=True,
+            iterations=int(r.n_evals[i]),
+            time_s=cpu / len(x0),
+            status="certified by its own test" if bool(r.converged[i]) else "budget",
+            max_time=0.0,
+        )
+    io.write_json(
+        folder / "jaxwalk_batch.json",
+        {"starts": len(x0), "wall_s": wall, "cpu_s": cpu, "compile_s": compile_s},
+    )
+
+
+def bench_peers(
+    config: str = "sweeps/paper.toml",
+    starts: int = 8,
+    out: str = "results/bench/peers",
+    solvers=("jaxwalk", "ipopt", "slsqp"),
+    max_time: float = 1800.0,
+) -> dict:
+    """The same starts of the sweep file's first case, the same NLP, the same certificate, for
+    jaxwalk's batched solver and each peer: results/bench/peers.json and peers.md.
+
+    Each (solver, start) result is kept in out/ as it finishes, so an interrupted run resumes;
+    jaxwalk's batch is rerun every time (it takes minutes, the peers hours). Times are CPU
+    seconds per start on this machine (jaxwalk: the batch's CPU time divided by the starts).
+    """
+    import dataclasses
+
+    from jaxwalk import certify as C
+    from jaxwalk.search import assess
+
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    problem, x0 = peer_starts(config, starts)
+    for s in solvers:
+        if s == "jaxwalk":
+            _jaxwalk_starts(problem, x0, folder)
+        else:
+            run_peer(problem, x0, s, folder, max_time)
+    rows = {}
+    c = problem.case.solver
+    for s in solvers:
+        per = []
+        for i in range(starts):
+            path = folder / f"{s}_{i}.npz"
+            if not path.is_file():
+                continue
+            d = io.read_npz(path)
+            x = jnp.asarray(d["x"])
+            cost = float(assess(problem, problem.ctrl(x))[0])
+            if bool(d["has_multipliers"]):
+                lam_eq, lam_in = d["lam_eq"], d["lam_in"]
+            else:  # SLSQP without multipliers: certify_kkt_point looks for the best ones
+                m_eq, m_in = (len(a) for a in C.jacobian(problem)(x)[1:3])
+                lam_eq, lam_in = np.zeros(m_eq), np.zeros(m_in)
+            cert = jax.tree.map(
+                lambda a: a[0],
+                C.certify_kkt_point(
+                    problem, x, lam_eq, lam_in, tol=c.tol, stat_tol=c.stat_tol, comp_tol=c.comp_tol
+                )[0],
+            )
+            per.append(
+                {
+                    "start": i,
+                    "cost_J": cost,
+                    "certified": bool(cert.certified),
+                    "feasible": bool(cert.feasible),
+                    "max_violation": float(cert.max_violation),
+                    "stationarity": float(cert.stationarity),
+                    "complementarity": float(cert.complementarity),
+                    "iterations": int(d["iterations"]),
+                    "cpu_s": float(d["time_s"]),
+                    "status": str(d["status"]),
+                    "capped_at_s": float(d["max_time"]) or None,
+                }
+            )
+        n_cert = sum(p["certified"] for p in per)
+        total = sum(p["cpu_s"] for p in per)
+        rows[s] = {
+            "starts": per,
+            "n_certified": n_cert,
+            "cpu_s_total": total,
+            "cpu_s_per_certified_start": total / n_cert if n_cert else None,
+        }
+    res = {
+        "config": dataclasses.asdict(problem.case),
+        "starts": starts,
+        "machine": _machine(),
+        "solvers": rows,
+    }
+    if (folder / "jaxwalk_batch.json").is_file():
+        res["jaxwalk_batch"] = io.read_json(folder / "jaxwalk_batch.json")
+    io.write_json(folder.parent / "peers.json", res)
+    io.write_text(folder.parent / "peers.md", _peers_markdown(res))
+    print(_peers_markdown(res))
+    return res
+
+
+def _machine() -> dict:
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "cpu": cpu,
+        "cores": len(os.sched_getaffinity(0)),
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "backend": jax.default_backend(),
+    }
+
+
+def _peers_markdown(res: dict) -> str:
+    names = list(res["solvers"])
+    lines = [
+        f"# Peers on the same {res['starts']} starts of `{res['config']['name']}`",
+        "",
+        "Exact cost of eq. 5 (J per step), the certificate (`jaxwalk.certify`: feasibility in "
+        "own units, scaled stationarity and complementarity) and CPU seconds per start, "
+        f"measured in one run on {res['machine']['cpu']}.",
+        "",
+        "| start | " + " | ".join(names) + " |",
+        "|---|" + "---|" * len(names),
+    ]
+    for i in range(res["starts"]):
+        cells = []
+        for s in names:
+            per = {p["start"]: p for p in res["solvers"][s]["starts"]}
+            p = per.get(i)
+            if p is None:
+                cells.append("-")
+                continue
+            mark = "certified" if p["certified"] else f"stat {p['stationarity']:.1e}"
+            cap = " (capped)" if p["capped_at_s"] and p["cpu_s"] >= p["capped_at_s"] else ""
+            cells.append(f"{p['cost_J']:.2f} J, {mark}, {p['iterations']} it, "
+                         f"{p['cpu_s']:.0f} s{cap}")  # fmt: skip
+        lines.append(f"| {i} | " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append(
+        "| | "
+        + " | ".join(
+            f"{s}: {r['n_certified']} certified, "
+            + (
+                f"{r['cpu_s_per_certified_start']:.0f} CPU s per certified start"
+                if r["cpu_s_per_certified_start"]
+                else "no certified start"
+            )
+            for s, r in res["solvers"].items()
+        )
+        + " |"
+    )
+    return "\n".join(lines) + "\n"

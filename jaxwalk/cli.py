@@ -60,7 +60,7 @@ def cmd_check(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    setup_jax(x64=args.what == "search")  # the search assesses its results in float64
+    setup_jax(x64=args.what in ("search", "peers"))  # searches and certificates are float64
     if args.what == "dynamics":
         from jaxwalk.bench import bench_dynamics
 
@@ -69,6 +69,17 @@ def cmd_bench(args) -> int:
             via=args.via,
             repeats=args.repeats,
             out=args.out or "results/bench/dynamics.json",
+        )
+        return 0
+    if args.what == "peers":
+        from jaxwalk.bench import bench_peers
+
+        bench_peers(
+            config=args.config,
+            starts=args.starts if args.starts != 500 else 8,
+            out=args.out or "results/bench/peers",
+            solvers=tuple(args.solvers.split(",")),
+            max_time=args.max_time,
         )
         return 0
     from jaxwalk.search import bench_search
@@ -369,12 +380,18 @@ def main(argv=None) -> int:
     r.add_argument("dir")
     r.set_defaults(fn=cmd_report)
     b = sub.add_parser("bench", help="benchmarks, written as JSON under results/bench/")
-    b.add_argument("what", choices=["dynamics", "search"])
+    b.add_argument("what", choices=["dynamics", "search", "peers"])
     b.add_argument("--starts", type=int, default=500)
     b.add_argument("--via", type=int, default=48)
     b.add_argument("--repeats", type=int, default=5)
     b.add_argument("--config", default="sweeps/paper.toml")
     b.add_argument("--out", default=None)
+    b.add_argument(
+        "--solvers", default="jaxwalk,ipopt,slsqp", help="peers: comma-separated solvers to run"
+    )
+    b.add_argument(
+        "--max-time", type=float, default=1800.0, help="peers: CPU seconds per start per peer"
+    )
     b.set_defaults(fn=cmd_bench)
     v = sub.add_parser("verify", help="re-check saved cases with MuJoCo C (verification.json)")
     v.add_argument("dir")
