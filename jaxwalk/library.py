@@ -6,7 +6,7 @@ per (stride, step time) grid point (run.json, solutions.npz, best.npz; see ``jax
 ``trajectory`` loads one point's best gait; ``warm_start`` gives control points for any gait
 inside the grid, as a starting guess for a new search::
 
-    lib = GaitLibrary.load("results/library")
+    lib = GaitLibrary.load("out/library")
     guess = lib.warm_start(0.21, 0.9)                 # (12, Np), a guess, not a solution
     global_search(problem, ..., warm_ctrl=guess[None])  # jaxwalk.search, one warm start
 
@@ -47,9 +47,10 @@ class GridPoint:
         width: w, m (None where run.json lacks it).
         n_ctrl: control points per joint Np.
         n_starts: starts of its global search.
-        n_converged: converged starts; 0: infeasible (no converged start).
-        best_cost: best converged energy per step, J; None where infeasible.
-        cost_of_transport: best cost / (m g l); None where infeasible.
+        n_converged: certified starts (certify.py); 0: no certified start (infeasible, or the
+            search did not certify one within its budget).
+        best_cost: best certified energy per step, J; None where there is none.
+        cost_of_transport: best cost / (m g l); None where there is no certified start.
     """
 
     case: str
@@ -230,14 +231,14 @@ class GaitLibrary:
             (12, Np) rad.
 
         Raises:
-            ValueError: not a grid point (see ``point``), or the point is infeasible (no
-                converged start: its best.npz is the least infeasible start, not a gait).
+            ValueError: not a grid point (see ``point``), or the point has no certified start
+                (its best.npz is the least infeasible start, not a gait).
         """
         p = self.grid_point(stride, step_time)
         if not p.converged:
             raise ValueError(
                 f"{p.folder}: grid point (stride {p.stride:g} m, step time {p.step_time:g} s) "
-                "is infeasible: no converged start"
+                "has no certified start (no gait)"
             )
         return io.read_npz(p.folder / "best.npz")
 

@@ -408,6 +408,32 @@ def _rate(k: Any, n: Any) -> str:
     return f"{100.0 * k / n:.1f} %" if isinstance(n, (int, float)) and n else "-"
 
 
+def _stopped(summary: dict) -> str | None:
+    """How the starts ended: on the solver's own certificate test, on the budget, or failed."""
+    test, budget = _get(summary, "n_stopped_on_test"), _get(summary, "n_stopped_on_budget")
+    if test is None or budget is None:
+        return None
+    return (
+        f"{test} on the solver's test, {budget} on the evaluation budget, "
+        f"{_get(summary, 'n_failed', 0)} failed"
+    )
+
+
+def _certificate(summary: dict, cfg: dict) -> str | None:
+    """The best start's KKT measures (certify.py: scaled stationarity and complementarity)."""
+    c = _get(summary, "certificate_of_best")
+    if not c:
+        return None
+    tols = _join(
+        _fmt(_get(cfg, "solver.stat_tol"), "tolerances {:.0e}"),
+        _fmt(_get(cfg, "solver.comp_tol"), "{:.0e}"),
+    )
+    return (
+        f"stationarity {c['stationarity']:.1e}, complementarity {c['complementarity']:.1e} "
+        f"({tols + ', ' if tols else ''}scaled by s_d = {c['s_d']:.3g}, s_c = {c['s_c']:.3g})"
+    )
+
+
 def _convergence(
     summary: Mapping[str, Any], solutions: Mapping[str, np.ndarray], ok: np.ndarray
 ) -> dict[str, dict[str, Any]]:
@@ -494,7 +520,12 @@ def summary_markdown(run: Mapping[str, Any], solutions: Mapping[str, np.ndarray]
             ("best cost", best_cell),
             ("cost of transport", _fmt(cot, "{:.4f} (E / (m g stride))")),
             ("mean power", _fmt(power, "{:.1f} W (best cost / step time)")),
-            ("converged", f"{n_conv} / {n_starts} ({_rate(n_conv, n_starts)})"),
+            (
+                "converged (certified local minima)",
+                f"{n_conv} / {n_starts} ({_rate(n_conv, n_starts)})",
+            ),
+            ("how the starts stopped", _stopped(summary)),
+            ("KKT certificate of the reported start", _certificate(summary, cfg)),
             ("capture-point controller", baseline_cell),
             ("largest constraint violation of the best", _fmt(best_viol, "{:.2e}")),
             ("parameterisation", params),
@@ -611,8 +642,10 @@ def summary_markdown(run: Mapping[str, Any], solutions: Mapping[str, np.ndarray]
         ("solve", _fmt(_get(timing, "solve_s"), "{:.1f} s")),
         ("per start", _fmt(_get(timing, "per_start_s"), "{:.2f} s (the paper: ~1800 s)")),
         ("per converged start", _fmt(_get(timing, "per_converged_s"), "{:.2f} s")),
-        ("outer iterations", _get(iterations, "outer")),
-        ("inner iterations", _get(iterations, "inner")),
+        ("outer iterations (all starts)", _get(iterations, "outer")),
+        ("inner iterations (all starts)", _get(iterations, "inner")),
+        ("evaluations (all starts)", _get(iterations, "evaluations")),
+        ("evaluations of the longest start", _get(iterations, "evaluations_max")),
         ("device", _get(timing, "device")),
         ("dtype", _get(timing, "dtype")),
     ]

@@ -186,8 +186,9 @@ def global_search(
     )
     t1 = time.perf_counter()
     state = start_all(problem, x0, settings)
-    until = jnp.asarray(0, jnp.int32)
-    compiled = resume_all.lower(problem, state, until, settings).compile()
+    # A call that runs no step compiles the solve (and fills jit's cache, which .lower().compile()
+    # does not, so that later calls with the same problem and settings reuse the program).
+    jax.block_until_ready(resume_all(problem, state, jnp.asarray(0, jnp.int32), settings))
     compile_s = time.perf_counter() - t1
     log(f"  compiled the batched solve in {compile_s:.1f} s; solving...")
     t2 = time.perf_counter()
@@ -195,7 +196,9 @@ def global_search(
     chunk = 0
     while True:
         chunk += CHUNK_EVALS
-        state = jax.block_until_ready(compiled(state, jnp.asarray(chunk, jnp.int32)))
+        state = jax.block_until_ready(
+            resume_all(problem, state, jnp.asarray(chunk, jnp.int32), settings)
+        )
         done = np.asarray(state.done)
         if bar is not None:
             bar.update(
@@ -330,11 +333,20 @@ def _versions() -> dict:
 
 
 def run_case(
-    case: CaseConfig, out: Path, *, config_path=None, log=print, progress: bool = True
+    case: CaseConfig,
+    out: Path,
+    *,
+    config_path=None,
+    log=print,
+    progress: bool = True,
+    problem: P.Problem | None = None,
 ) -> dict:
-    """One case: search, assess, re-check with MuJoCo C, write the case folder."""
+    """One case: search, assess, re-check with MuJoCo C, write the case folder.
+
+    ``problem``: the case's `prepare`d problem, to reuse the programs compiled for it (jit keys
+    on the problem's identity); prepared here when not given."""
     t_start = time.perf_counter()
-    problem = prepare(case, config_path)
+    problem = problem or prepare(case, config_path)
     robot = problem.robot
     log(
         f"case {case.name}: {robot.name} ({robot.mass:.1f} kg), stride {case.stride} m, width "

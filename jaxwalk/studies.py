@@ -652,8 +652,8 @@ def library(out_dir: PathLike) -> list[Path]:
       (best_cost in J, cost_of_transport dimensionless, wall_s in s; ``converged`` true/false;
       an empty field where a value is missing).
     * ``library.json``: ``strides`` (m) and ``step_times`` (s), the 2-D (step times x strides)
-      arrays ``best_cost`` (J), ``cost_of_transport``, ``status`` ("converged", "infeasible":
-      complete with no converged start, "missing": no complete case) and ``case``; the
+      arrays ``best_cost`` (J), ``cost_of_transport``, ``status`` ("converged",
+      "uncertified": complete with no certified start, "missing": no complete case) and ``case``; the
       per-point rows with their warm-start counts; ``wall_s_total`` and ``missing``.
     * ``library.png``: heat maps of the best cost and the cost of transport.
     * ``library.md``: a table.
@@ -690,7 +690,7 @@ def library(out_dir: PathLike) -> list[Path]:
                 "case per point"
             )
         case[i, j] = r["case"]
-        status[i, j] = "converged" if r["converged"] else "infeasible"
+        status[i, j] = "converged" if r["converged"] else "uncertified"
         cost[i, j], cot[i, j] = r["best_cost"], r["cost_of_transport"]
 
     text = _stdio.StringIO()
@@ -790,7 +790,7 @@ def _heat_map(ax, fig, values, status, strides, times, *, label: str, fmt: str, 
     colormap = mesh.get_cmap()
     for i in range(ny):
         for j in range(nx):
-            if status[i][j] == "infeasible":
+            if status[i][j] == "uncertified":
                 ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fc="0.7", ec="white", lw=1.5))
                 ax.text(j, i, "x", ha="center", va="center", fontsize=16, color="0.25")
             elif status[i][j] == "missing":
@@ -870,7 +870,7 @@ def library_figure(summary: Mapping[str, Any], *, title: str = "gait library") -
             cmap="magma",
         )
     handles = [
-        Patch(fc="0.7", ec="white", label="x: infeasible, no converged start"),
+        Patch(fc="0.7", ec="white", label="x: no certified start"),
         Patch(fc="white", ec="0.6", hatch="///", label="no complete case"),
     ]
     fig.legend(
@@ -905,7 +905,7 @@ def library_markdown(summary: Mapping[str, Any]) -> str:
                 _fmt(p["stride"], "{:.3f}"),
                 _fmt(p["step_time"], "{:.2f}"),
                 f"{p['n_converged']}/{p['n_starts']}",
-                _fmt(p["best_cost"], "{:.2f}") or "infeasible",
+                _fmt(p["best_cost"], "{:.2f}") or "no certified start",
                 _fmt(p["cost_of_transport"], "{:.4f}"),
                 ws["warm_source"] and f"{ws['n_warm']} from {ws['warm_source']}",
                 ws["best_from"],

@@ -89,7 +89,7 @@ def test_trajectory(lib_dir):
     lib = GaitLibrary.load(folder)
     traj = lib.trajectory(0.2, 0.8)
     assert np.array_equal(traj["ctrl"], ctrl[0.2, 0.8]) and traj["t"][-1] == 0.8
-    with pytest.raises(ValueError, match="infeasible: no converged start"):
+    with pytest.raises(ValueError, match="no certified start"):
         lib.trajectory(*INFEASIBLE)
 
 

@@ -164,20 +164,29 @@ def test_structured_model_matches_dense(paper):
 
     x = _random_points(paper, 1, seed=3)[0]
     model, dense = P.nlp_model(paper), dense_model(P.nlp(paper))
-    lin, dl = jax.jit(model.linearize)(x), jax.jit(dense.linearize)(x)
+    shapes = jax.eval_shape(model.linearize, x)
     rng = np.random.default_rng(1)
-    w_eq = rng.standard_normal(lin.c_eq.shape)
-    w_in = rng.uniform(0, 1, lin.c_in.shape) * (rng.uniform(size=lin.c_in.shape) > 0.8)
-    _, d1, _ = model.phi(lin.power)
-    v = jax.jit(model.vjp)(lin, d1, w_eq, w_in)
-    np.testing.assert_allclose(v, dense.vjp(dl, 1.0, w_eq, w_in), rtol=1e-9, atol=1e-9)
+    w_eq = rng.standard_normal(shapes.c_eq.shape)
+    w_in = rng.uniform(0, 1, shapes.c_in.shape) * (rng.uniform(size=shapes.c_in.shape) > 0.8)
     s = rng.standard_normal(x.shape)
-    dp, de, di = jax.jit(model.jvp)(lin, s)
-    _, de2, di2 = dense.jvp(dl, s)
-    np.testing.assert_allclose(de, de2, rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(di, di2, rtol=1e-9, atol=1e-8)
-    np.testing.assert_allclose(float(jnp.sum(d1 * dp)), float(dense.jvp(dl, s)[0]), rtol=1e-9)
-    zero = jnp.zeros_like(lin.power)
-    h = jax.jit(model.gram)(lin, zero, 2.0 * jnp.ones_like(lin.c_eq), 3.0 * (w_in > 0))
-    h2 = dense.gram(dl, 0.0, 2.0 * jnp.ones_like(lin.c_eq), 3.0 * (w_in > 0))
-    np.testing.assert_allclose(h, h2, rtol=1e-9, atol=1e-6 * float(jnp.abs(h2).max()))
+
+    @jax.jit  # one program for every product: one compile
+    def products(x, w_eq, w_in, s):
+        lin, dl = model.linearize(x), dense.linearize(x)
+        _, d1, _ = model.phi(lin.power)
+        dp, de, di = model.jvp(lin, s)
+        zero = jnp.zeros_like(lin.power)
+        g_eq, g_in = 2.0 * jnp.ones_like(lin.c_eq), 3.0 * (w_in > 0)
+        return {
+            "vjp": (model.vjp(lin, d1, w_eq, w_in), dense.vjp(dl, 1.0, w_eq, w_in)),
+            "jvp_eq": (de, dense.jvp(dl, s)[1]),
+            "jvp_in": (di, dense.jvp(dl, s)[2]),
+            "jvp_f": (jnp.sum(d1 * dp), dense.jvp(dl, s)[0]),
+            "gram": (model.gram(lin, zero, g_eq, g_in), dense.gram(dl, 0.0, g_eq, g_in)),
+        }
+
+    out = products(x, w_eq, w_in, s)
+    tol = {"vjp": 1e-9, "jvp_eq": 1e-9, "jvp_in": 1e-8, "jvp_f": 0.0}
+    for k, (mine, ref) in out.items():
+        atol = 1e-6 * float(jnp.abs(ref).max()) if k == "gram" else tol[k]
+        np.testing.assert_allclose(mine, ref, rtol=1e-9, atol=atol, err_msg=k)

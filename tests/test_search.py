@@ -22,9 +22,14 @@ SMALL = CaseConfig(
 
 
 @pytest.fixture(scope="module")
-def small_run(tmp_path_factory):
+def small_problem():
+    return search.prepare(SMALL)
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory, small_problem):
     out = tmp_path_factory.mktemp("sweep")
-    run = search.run_case(SMALL, out, log=lambda s: None, progress=False)
+    run = search.run_case(SMALL, out, log=lambda s: None, progress=False, problem=small_problem)
     return out / "small", run
 
 
@@ -100,11 +105,12 @@ def test_files_follow_the_contract_and_a_rerun_skips(small_run, capsys):
     assert (folder / "run.json").stat().st_mtime_ns == before
 
 
-def test_a_diverging_start_does_not_disturb_the_others(biped):
-    prob = search.P.make_problem(biped, SMALL)
-    ctrl, _ = search.initial_guesses(prob, search.jax.random.PRNGKey(0), 3, "arc", "float64")
+def test_a_diverging_start_does_not_disturb_the_others(small_problem, small_run):
+    # the search's own problem, settings and batch size: its compiled programs are reused
+    prob = small_problem
+    ctrl, _ = search.initial_guesses(prob, search.jax.random.PRNGKey(0), 4, "arc", "float64")
     x0 = prob.x_of(ctrl)
-    settings = search.settings_of(SMALL)._replace(max_evals=6)
+    settings = search.settings_of(SMALL)
 
     def solve(x0):
         state = search.start_all(prob, x0, settings)

@@ -289,7 +289,7 @@ def test_library(lib_sweep):
     assert s["strides"] == STRIDES and s["step_times"] == TIMES
     assert s["status"] == [
         ["converged", "missing", "converged"],
-        ["converged", "converged", "infeasible"],
+        ["converged", "converged", "uncertified"],
     ]
     assert s["best_cost"][0][0] == pytest.approx(16.0) and s["best_cost"][1][2] is None
     assert s["cost_of_transport"][1][2] is None and s["best_cost"][0][1] is None
@@ -298,7 +298,7 @@ def test_library(lib_sweep):
     assert s["n_converged_points"] == 4 and s["n_best_from_warm"] == 3
     assert s["points"][1]["warm_start"]["n_warm"] == 2
     assert (lib_sweep / "library.png").stat().st_size > 10_000
-    assert "infeasible" in studies.markdown(lib_sweep)
+    assert "no certified start" in studies.markdown(lib_sweep)
 
 
 def test_library_without_cold_sibling_writes_no_comparison(lib_sweep):

@@ -1,8 +1,9 @@
 """A sweep killed mid-way resumes: finished cases are kept as they are, the rest is completed.
 
-Runs the real CLI in a child process on a tiny 2-case library sweep: kill -9 as soon as the
-first case's run.json appears, then rerun to completion. Slow (a minute or more: two jax start-ups
-and compiles, less on the second run with the persistent compile cache); in the default suite.
+Runs the real CLI in a child process on a tiny 2-case library sweep: kill -9 once the first
+case's run.json is written and the second case's solve has compiled, then rerun to completion
+(the second case's program then comes from the persistent compilation cache, a fresh one in the
+test's folder). Slow (minutes: two jax start-ups and two compiles); in the default suite.
 """
 
 import csv
@@ -45,7 +46,12 @@ def sweep_cmd(toml, out):
 def test_killed_sweep_resumes(tmp_path):
     toml, out = tmp_path / "tiny.toml", tmp_path / "out"
     toml.write_text(SWEEP)
-    env = {**os.environ, "XLA_FLAGS": "--xla_cpu_use_fusion_emitters=false"}
+    env = {
+        **os.environ,
+        "XLA_FLAGS": "--xla_cpu_use_fusion_emitters=false",
+        "JAXWALK_CACHE": str(tmp_path / "xla_cache"),
+        "PYTHONUNBUFFERED": "1",  # the log shows each stage as it happens
+    }
     log = tmp_path / "first.log"
     with open(log, "wb") as f:
         child = subprocess.Popen(
@@ -54,11 +60,11 @@ def test_killed_sweep_resumes(tmp_path):
         try:
             deadline = time.monotonic() + TIMEOUT
             first = out / CASES[0] / "run.json"
-            while not first.exists():
+            while not (first.exists() and log.read_text().count("compiled the batched solve") > 1):
                 assert child.poll() is None, f"sweep exited early:\n{log.read_text()}"
                 assert time.monotonic() < deadline, "no case finished in time"
                 time.sleep(0.05)
-            child.send_signal(signal.SIGKILL)  # at once: mid-way through the next case
+            child.send_signal(signal.SIGKILL)  # at once: mid-way through the second case
         finally:
             if child.poll() is None:
                 child.kill()
