@@ -247,8 +247,8 @@ def bench_peers(
     """The same starts of the sweep file's first case, the same NLP, the same certificate, for
     jaxwalk's batched solver and each peer: results/bench/peers.json and peers.md.
 
-    Each (solver, start) result is kept in out/ as it finishes, so an interrupted run resumes;
-    jaxwalk's batch is rerun every time (it takes minutes, the peers hours). Times are CPU
+    Each (solver, start) result is kept in out/ as it finishes, so an interrupted run resumes
+    (jaxwalk's batch as a whole: delete its files to rerun it). Times are CPU
     seconds per start on this machine (jaxwalk: the batch's CPU time divided by the starts).
     """
     import dataclasses
@@ -261,7 +261,9 @@ def bench_peers(
     problem, x0 = peer_starts(config, starts)
     for s in solvers:
         if s == "jaxwalk":
-            _jaxwalk_starts(problem, x0, folder)
+            done = all((folder / f"jaxwalk_{i}.npz").is_file() for i in range(starts))
+            if not (done and (folder / "jaxwalk_batch.json").is_file()):
+                _jaxwalk_starts(problem, x0, folder)
         else:
             run_peer(problem, x0, s, folder, max_time)
     rows = {}

@@ -152,7 +152,7 @@ def _npz_array(key: str, value: Any) -> np.ndarray:
 
 
 def write_npz(path: PathLike, **arrays: Any) -> Path:
-    """Write ``arrays`` to an (uncompressed) .npz at ``path`` atomically.
+    """Write ``arrays`` to a compressed .npz at ``path`` atomically (multipliers are mostly 0).
 
     Floating arrays are stored as float64 (the results contract); object arrays of strings as
     fixed-width unicode, so that readers can load with ``allow_pickle=False``.
@@ -161,7 +161,7 @@ def write_npz(path: PathLike, **arrays: Any) -> Path:
     """
     converted = {k: _npz_array(k, v) for k, v in arrays.items()}
     with atomic_open(path) as f:
-        np.savez(f, **converted)
+        np.savez_compressed(f, **converted)
     return Path(path)
 
 

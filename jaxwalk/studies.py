@@ -653,8 +653,8 @@ def library(out_dir: PathLike) -> list[Path]:
       an empty field where a value is missing).
     * ``library.json``: ``strides`` (m) and ``step_times`` (s), the 2-D (step times x strides)
       arrays ``best_cost`` (J), ``cost_of_transport``, ``status`` ("converged",
-      "uncertified": complete with no certified start, "missing": no complete case) and ``case``; the
-      per-point rows with their warm-start counts; ``wall_s_total`` and ``missing``.
+      "uncertified": complete with no certified start, "missing": no complete case) and
+      ``case``; the per-point rows with their warm-start counts; ``wall_s_total`` and ``missing``.
     * ``library.png``: heat maps of the best cost and the cost of transport.
     * ``library.md``: a table.
 
