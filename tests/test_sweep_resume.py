@@ -1,12 +1,12 @@
 """A sweep killed mid-way resumes: finished cases are kept as they are, the rest is completed.
 
-Runs the real CLI in a child process on a tiny 2-case library sweep: kill -9 once the first
-case's run.json is written and the second case's solve has compiled, then rerun to completion
-(the second case's program then comes from the persistent compilation cache, a fresh one in the
-test's folder). Slow (minutes: two jax start-ups and two compiles); in the default suite.
+Runs the real CLI in a child process on a tiny 2-case sweep (two seeds of one gait): kill -9
+once the first case's run.json is written and the second case's solve has compiled, then rerun
+to completion (a fresh persistent compilation cache in the test's folder: the second case, which
+differs in its seed only, and the rerun reuse the first case's programs). Slow (minutes: two jax
+start-ups and one compile); in the default suite.
 """
 
-import csv
 import os
 import signal
 import subprocess
@@ -17,6 +17,7 @@ from jaxwalk import io
 
 SWEEP = """\
 robot = "biped12"
+stride = 0.20
 width = 0.18
 step_time = 0.8
 n_ctrl = 6
@@ -28,14 +29,11 @@ init = "arc"
 max_evals = 3
 cost_samples = 200
 
-[study]
-kind = "library"
-
 [grid]
-name = "s{stride:.2f}"
-stride = [0.20, 0.22]
+name = "seed{seed}"
+seed = [0, 1]
 """
-CASES = ["s0.20", "s0.22"]
+CASES = ["seed0", "seed1"]  # the same problem: its program compiles once (persistent cache)
 TIMEOUT = 600.0  # s, per run; generous: the machine may be busy
 
 
@@ -76,7 +74,6 @@ def test_killed_sweep_resumes(tmp_path):
     }
     assert CASES[0] in before
     assert len(before) < len(CASES), "the sweep finished before it was killed: nothing to test"
-    assert not (out / "library.csv").exists()
 
     rerun = subprocess.run(
         sweep_cmd(toml, out), capture_output=True, text=True, env=env, cwd=tmp_path,
@@ -91,7 +88,3 @@ def test_killed_sweep_resumes(tmp_path):
         assert (out / name / "run.json").stat().st_mtime_ns == mtime, f"{name} was rewritten"
         said = [line for line in rerun.stdout.splitlines() if line.startswith(f"case {name}:")]
         assert said and said[0].endswith("skipped"), rerun.stdout
-    with open(out / "library.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
-    assert [r["case"] for r in rows] == CASES
-    assert (out / "library.png").is_file()
