@@ -21,14 +21,16 @@ from jaxwalk.simulate import (
     simulate,
 )
 
-PAPER = Path(__file__).resolve().parent.parent / "results" / "paper" / "paper"
+# A step known to walk with the default stabiliser: the paper case's best step of the previous
+# solver (22.86 J, stride 0.30 m, width 0.18 m). The simulator is tested on it, not on whatever
+# optimum results/ holds today (the certified 6.31 J optimum falls after 6 steps; README).
+STEP = Path(__file__).resolve().parent / "data" / "walkable_step.npz"
+STRIDE, WIDTH = 0.30, 0.18
 
 
 @pytest.fixture(scope="module")
 def reference(biped):
-    plan = io.read_npz(PAPER / "best.npz")
-    cfg = io.read_json(PAPER / "run.json")["config"]
-    return Reference.from_plan(biped, plan, cfg["stride"], cfg["width"])
+    return Reference.from_plan(biped, io.read_npz(STEP), STRIDE, WIDTH)
 
 
 def test_positive_work_hand_computed():
@@ -70,7 +72,7 @@ def test_two_steps_walk(biped, reference):
     r = simulate(biped, reference, SimSettings(steps=2))
     assert not r.fell and r.steps_completed == 2
     assert r.advance == pytest.approx(reference.stride, abs=0.02)
-    planned = float(io.read_npz(PAPER / "best.npz")["cost"])
+    planned = float(io.read_npz(STEP)["cost"])
     for c in r.cost_per_step:
         assert abs(c / planned - 1.0) < 0.15
     # the stance sole lands where planned, to a few mm
