@@ -350,7 +350,8 @@ def _peers_markdown(res: dict) -> str:
         "",
         "Exact cost of eq. 5 (J per step), the certificate (`jaxwalk.certify`: feasibility in "
         "own units, scaled stationarity and complementarity) and CPU seconds per start, "
-        f"measured in one run on {res['machine']['cpu']}.",
+        f"measured on {res['machine']['cpu']}. Each (solver, start) is solved once and kept in "
+        "`peers/`; a rerun solves only what is missing there (delete a file to redo it).",
         "",
         "| start | " + " | ".join(names) + " |",
         "|---|" + "---|" * len(names),

@@ -85,7 +85,10 @@ def cmd_bench(args) -> int:
     from jaxwalk.search import bench_search
 
     bench_search(
-        config=args.config, starts=args.starts, out=args.out or "results/bench/search.json"
+        config=args.config,
+        starts=args.starts,
+        out=args.out or "results/bench/search.json",
+        against=args.against,
     )
     return 0
 
@@ -391,6 +394,11 @@ def main(argv=None) -> int:
     )
     b.add_argument(
         "--max-time", type=float, default=1800.0, help="peers: CPU seconds per start per peer"
+    )
+    b.add_argument(
+        "--against",
+        default=None,
+        help="search: an earlier solutions.npz of the same case and seed, compared start by start",
     )
     b.set_defaults(fn=cmd_bench)
     v = sub.add_parser("verify", help="re-check saved cases with MuJoCo C (verification.json)")

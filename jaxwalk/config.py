@@ -14,7 +14,7 @@ Layout of a sweep file::
     friction = 0.6
 
     [solver]                 # Solver fields
-    max_evals = 400
+    max_evals = 1000
 
     [[case]]                 # one table per case
     name = "paper"           # required, unique, a safe folder name
@@ -116,7 +116,8 @@ class Solver:
 
     Attributes:
         max_evals: budget of every start: linearisations (evaluations of the constraints and
-            their exact Jacobian) before it stops uncertified.
+            their exact Jacobian) before it stops uncertified. Measured on the first 32 starts of
+            the paper case (results/bench/search.md): certified starts took 161-821, median 550.
         max_outer: multiplier and penalty updates at most.
         max_inner: steps per inner minimisation before the multipliers are updated.
         tol: feasibility tolerance of the certificate, each constraint group in its own unit
@@ -129,7 +130,7 @@ class Solver:
             integrated (>= 200).
     """
 
-    max_evals: int = 400
+    max_evals: int = 1000
     max_outer: int = 60
     max_inner: int = 40
     tol: float = 1e-3

@@ -329,7 +329,29 @@ def warm_start_source(case: CaseConfig, out: Path) -> tuple[str | None, np.ndarr
 def _versions() -> dict:
     from importlib.metadata import version
 
-    return {"jaxwalk": version("jaxwalk"), "jax": jax.__version__, "mujoco": mujoco.__version__}
+    return {
+        "jaxwalk": version("jaxwalk"),
+        "jax": jax.__version__,
+        "mujoco": mujoco.__version__,
+        "commit": _git_commit(),
+    }
+
+
+def _git_commit() -> str | None:
+    """The checkout's commit, '+' if it has uncommitted changes to tracked files (None outside a
+    git checkout): which code made a result."""
+    import subprocess
+
+    here = Path(__file__).resolve().parent
+    try:
+        run = lambda *a: subprocess.run(  # noqa: E731
+            ["git", *a], cwd=here, capture_output=True, text=True, timeout=10, check=True
+        ).stdout.strip()
+        head = run("rev-parse", "HEAD")
+        dirty = bool(run("status", "--porcelain", "--untracked-files=no"))
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ("+" if dirty else "")
 
 
 def run_case(
@@ -554,7 +576,14 @@ def run_sweep(cases, out: Path, *, config_path=None, study: str | None = None) -
     return 0
 
 
-def bench_search(config="sweeps/paper.toml", starts=None, out="results/bench/search.json") -> dict:
+def bench_search(
+    config="sweeps/paper.toml", starts=None, out="results/bench/search.json", against=None
+) -> dict:
+    """Time a global search of a sweep's first case (its first `starts` starts) and tabulate every
+    start: exact cost, certified or not, evaluations, stationarity. `against`: a solutions.npz of
+    an earlier search of the same case and seed (another solver, another budget), whose first
+    `starts` starts are the same starts (start i is drawn from the seed and i alone), shown side
+    by side. Writes `out` (JSON) and a markdown table next to it."""
     from jaxwalk.config import load_sweep
 
     case = load_sweep(config, starts=starts)[0]
@@ -565,22 +594,91 @@ def bench_search(config="sweeps/paper.toml", starts=None, out="results/bench/sea
         problem, n_starts=case.n_starts, seed=case.seed, strategy=case.init, dtype=case.solver.dtype
     )
     wall = time.perf_counter() - t
-    n = int(r.converged.sum())
+    n, k = int(r.converged.sum()), case.n_starts
+    evals = np.asarray(r.solver.n_evals)
+    rows = [
+        {
+            "start": i,
+            "cost_J": float(r.cost[i]),
+            "certified": bool(r.converged[i]),
+            "stopped_on_test": bool(r.stopped_on_test[i]),
+            "evaluations": int(evals[i]),
+            "stationarity": float(r.certificate.stationarity[i]),
+            "complementarity": float(r.certificate.complementarity[i]),
+            "max_violation": float(r.max_violation[i]),
+        }
+        for i in range(k)
+    ]
+    ref = None
+    if against is not None:
+        old = io.read_npz(against)
+        ref = {"file": str(against), "certified": int(np.sum(old["converged"][:k]))}
+        for i, row in enumerate(rows):
+            row["against_cost_J"] = float(old["cost"][i])
+            row["against_certified"] = bool(old["converged"][i])
+    cert_cost = r.cost[r.converged]
     res = {
         "config": case.to_dict(),
-        "n_starts": case.n_starts,
+        "n_starts": k,
         "n_converged": n,
+        "n_stopped_on_test": int(np.sum(r.stopped_on_test)),
+        "best_certified_J": float(cert_cost.min()) if n else None,
         "wall_s": wall,
         "compile_s": r.compile_s,
         "solve_s": r.solve_s,
-        "per_start_s": wall / case.n_starts,
+        "per_start_s": wall / k,
         "per_converged_s": wall / n if n else None,
-        "evaluations_max": int(np.asarray(r.solver.n_evals).max()),
+        "cpu_s_per_start": wall * _cores() / k,
+        "evaluations_median": float(np.median(evals)),
+        "evaluations_median_certified": float(np.median(evals[r.converged])) if n else None,
+        "evaluations_max": int(evals.max()),
         "device": str(jax.devices()[0]),
-        "cores": len(__import__("os").sched_getaffinity(0)),
+        "cores": _cores(),
+        "versions": _versions(),
+        "against": ref,
+        "starts": rows,
         "paper_s_per_start": 1800.0,
     }
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     io.write_json(out, res)
-    print(res)
+    io.write_text(Path(out).with_suffix(".md"), _bench_search_md(res))
+    print(_bench_search_md(res))
     return res
+
+
+def _cores() -> int:
+    import os
+
+    return len(os.sched_getaffinity(0))
+
+
+def _bench_search_md(res: dict) -> str:
+    ref = res["against"]
+    c = res["config"]
+    lines = [
+        f"# Search benchmark: the first {res['n_starts']} starts of case '{c['name']}' "
+        f"(seed {c['seed']}, init {c['init']}, budget {c['solver']['max_evals']} linearisations)",
+        "",
+        f"{res['n_converged']} of {res['n_starts']} certified; wall {res['wall_s']:.0f} s "
+        f"(compile {res['compile_s']:.0f} s) on {res['cores']} cores, "
+        f"{res['cpu_s_per_start']:.1f} CPU s per start"
+        + (f", {res['per_converged_s']:.1f} s wall per certified start" if res["n_converged"] else "")
+        + ".",
+        "",
+    ]
+    head = "| start | cost (J) | certified | evaluations | stationarity | complementarity |"
+    sep = "| ---: | ---: | --- | ---: | ---: | ---: |"
+    if ref:
+        lines[2:2] = [f"Against: `{ref['file']}` (same starts), {ref['certified']} certified.", ""]
+        head += " against: cost (J) | against: certified |"
+        sep += " ---: | --- |"
+    lines += [head, sep]
+    for r in res["starts"]:
+        line = (
+            f"| {r['start']} | {r['cost_J']:.3f} | {'yes' if r['certified'] else 'no'} | "
+            f"{r['evaluations']} | {r['stationarity']:.1e} | {r['complementarity']:.1e} |"
+        )
+        if ref:
+            line += f" {r['against_cost_J']:.3f} | {'yes' if r['against_certified'] else 'no'} |"
+        lines.append(line)
+    return "\n".join(lines) + "\n"

@@ -12,7 +12,11 @@ Martinez and Schuverdt 2008)::
 
 The outer loop updates the multipliers (lam_eq += mu c_eq, lam_in = max(0, lam_in + mu c_in))
 and the penalty (x `penalty_growth` while the complementarity-aware violation did not fall by
-`violation_decrease`).
+`violation_decrease`, until that violation is below min(feas_tol, comp_tol): a point feasible to
+feas_tol is not yet complementary, lam_i |c_i| <= comp_tol needs the active rows met to
+comp_tol / lam_i, and at a penalty frozen at feas_tol the multipliers creep there by a constant
+factor per update; measured on the walking problem, every start stalled at mu = 100 with
+complementarity 1e-3, and certifies once mu may grow to 1e4).
 
 Inner steps
 -----------
@@ -439,7 +443,7 @@ def _step(model: Model, s: Settings, c: State) -> State:
     viol, stat, comp = scaled_kkt(lin.c_eq, lin.c_in, g, lam_eq_new, lam_in_new)
     kkt = jnp.maximum(_inf(lin.c_eq), _inf(jnp.maximum(lin.c_in, -c.lam_in / mu)))
     certified = (viol <= s.feas_tol) & (stat <= s.stat_tol) & (comp <= s.comp_tol)
-    grow = (kkt > s.feas_tol) & (kkt > s.violation_decrease * c.prev_kkt)
+    grow = (kkt > min(s.feas_tol, s.comp_tol)) & (kkt > s.violation_decrease * c.prev_kkt)
     mu_new = jnp.where(grow, jnp.minimum(mu * s.penalty_growth, s.penalty_max), mu)
     upd = inner_done & ~certified
     # at a certified point the new multipliers are the ones that certify it: keep them too

@@ -464,3 +464,24 @@ def test_resumable_solve_in_chunks_equals_one_solve():
     np.testing.assert_array_equal(np.asarray(chunked.x), np.asarray(whole.x))
     np.testing.assert_array_equal(np.asarray(chunked.n_evals), np.asarray(whole.n_evals))
     assert bool(jnp.all(chunked.converged))
+
+
+def test_penalty_grows_until_complementarity_is_met():
+    """min x^2 s.t. 1 - x <= 0 (x* = 1, lam* = 2) with a loose feasibility tolerance and a tight
+    complementarity one. The AL iterate x = (lam + mu) / (2 + mu) is within feas_tol from the
+    first update, long before lam * |c| is small; if the penalty stopped growing there (at
+    feas_tol) the multiplier would creep to 2 by a factor 2 / (2 + mu) = 0.98 per update and the
+    outer budget would end first (the
+    walking NLP's starts stalled this way at mu = 100). It must grow until the complementarity-
+    aware violation meets comp_tol too."""
+
+    def fun(x):
+        return x[0] ** 2, jnp.zeros((0,), x.dtype), jnp.array([1.0 - x[0]])
+
+    s = Settings(
+        max_evals=400, max_outer=40, feas_tol=0.99, stat_tol=1e-6, comp_tol=1e-6, penalty_init=0.05
+    )
+    res = jax.jit(lambda x0: minimize(dense_model(fun), x0, s))(jnp.asarray([3.0], F64))
+    assert bool(res.converged)
+    assert float(res.x[0]) == pytest.approx(1.0, abs=1e-5)
+    assert float(res.lam_in[0]) == pytest.approx(2.0, abs=1e-4)
