@@ -662,7 +662,11 @@ def _bench_search_md(res: dict) -> str:
         f"{res['n_converged']} of {res['n_starts']} certified; wall {res['wall_s']:.0f} s "
         f"(compile {res['compile_s']:.0f} s) on {res['cores']} cores, "
         f"{res['cpu_s_per_start']:.1f} CPU s per start"
-        + (f", {res['per_converged_s']:.1f} s wall per certified start" if res["n_converged"] else "")
+        + (
+            f", {res['per_converged_s']:.1f} s wall per certified start"
+            if res["n_converged"]
+            else ""
+        )
         + ".",
         "",
     ]
