@@ -211,7 +211,7 @@ def _jaxwalk_starts(problem, x0, folder: Path) -> None:
     settings = search.settings_of(problem.case)
     x = jnp.asarray(x0, jnp.float64)
     state = search.start_all(problem, x, settings)
-    until = jnp.asarray(settings.max_evals, jnp.int32)
+    until = jnp.full((len(x0),), settings.max_evals, jnp.int32)
     t = time.perf_counter()
     compiled = search.resume_all.lower(problem, state, until, settings).compile()
     compile_s = time.perf_counter() - t

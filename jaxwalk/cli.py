@@ -89,6 +89,7 @@ def cmd_bench(args) -> int:
         starts=args.starts,
         out=args.out or "results/bench/search.json",
         against=args.against,
+        pool=args.pool,
     )
     return 0
 
@@ -399,6 +400,9 @@ def main(argv=None) -> int:
         "--against",
         default=None,
         help="search: an earlier solutions.npz of the same case and seed, compared start by start",
+    )
+    b.add_argument(
+        "--pool", type=int, default=64, help="search: lanes of the batched solve (refilled)"
     )
     b.set_defaults(fn=cmd_bench)
     v = sub.add_parser("verify", help="re-check saved cases with MuJoCo C (verification.json)")

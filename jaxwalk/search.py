@@ -89,9 +89,19 @@ def start_all(problem, x0, settings):
 
 @functools.partial(jax.jit, static_argnames=("problem", "settings"))
 def resume_all(problem, state, until, settings):
-    """Run every start until it is done or has used `until` linearisations."""
+    """Run every lane until it is done or has used until[i] linearisations (until: (B,))."""
     model = P.nlp_model(problem)
-    return jax.vmap(lambda st: S.resume(model, st, until, settings))(state)
+    return jax.vmap(lambda st, u: S.resume(model, st, u, settings))(state, until)
+
+
+@jax.jit
+def refill(state, fresh, take):
+    """Lanes where take (B,) is set get `fresh`'s state (a new start), the others keep theirs."""
+
+    def pick(a, b):
+        return jnp.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), b, a)
+
+    return jax.tree.map(pick, state, fresh)
 
 
 @functools.partial(jax.jit, static_argnames=("problem",))
@@ -99,7 +109,8 @@ def exact_costs(problem, x):
     return P.exact_cost(problem, problem.ctrl(x.astype(jnp.float64)))
 
 
-CHUNK_EVALS = 40  # evaluations per start between progress reports
+CHUNK_EVALS = 40  # evaluations per start between progress reports (and lane refills)
+POOL = 64  # lanes of the batched solve: a lane whose start is done takes the next start
 
 
 class Progress:
@@ -155,6 +166,74 @@ class SearchResult(NamedTuple):
     solve_s: float
 
 
+def solve_pool(problem, x0, settings, *, pool=POOL, log=print, progress=True):
+    """Solve every start of x0 (N, n) with `pool` lanes of one compiled, vmapped solve.
+
+    A batch runs until its slowest lane is done, and the walking starts need 160 to 1000
+    linearisations (median 550): rather than carry finished starts to the end, every CHUNK_EVALS
+    linearisations the lanes whose start is done (certified, failed or out of budget) take the
+    next unstarted start. Shapes never change (one compile), and a start never sees another
+    (each lane is elementwise; its rounding may differ with its lane, not its arithmetic).
+
+    Returns (S.Result with a leading axis N, compile seconds, solve seconds).
+    """
+    n = int(x0.shape[0])
+    b = min(pool, n)
+    owner = np.arange(b)  # the start in each lane, -1 when idle
+    nxt = b  # the next unstarted start
+    t1 = time.perf_counter()
+    state = start_all(problem, x0[:b], settings)
+    # A call that runs no step compiles the solve (and fills jit's cache, which .lower().compile()
+    # does not, so that later calls with the same problem and settings reuse the program).
+    zero = jnp.zeros((b,), jnp.int32)
+    jax.block_until_ready(resume_all(problem, state, zero, settings))
+    jax.block_until_ready(refill(state, state, zero > 0))
+    compile_s = time.perf_counter() - t1
+    log(f"  compiled the batched solve in {compile_s:.1f} s; solving...")
+    t2 = time.perf_counter()
+    bar = Progress(n, settings.max_evals) if progress else None
+    out = None
+    recorded = np.zeros(n, bool)
+    while True:
+        until = jnp.asarray(np.asarray(state.n_evals) + CHUNK_EVALS, jnp.int32)
+        state = jax.block_until_ready(resume_all(problem, state, until, settings))
+        lanes = jax.tree.map(np.asarray, S.result(state))
+        if out is None:
+            out = {k: np.zeros((n,) + v.shape[1:], v.dtype) for k, v in lanes._asdict().items()}
+        done = np.asarray(state.done) & (owner >= 0)
+        for k, v in lanes._asdict().items():
+            out[k][owner[done]] = v[done]
+        recorded[owner[done]] = True
+        free = np.flatnonzero(done)
+        new = np.arange(nxt, min(nxt + len(free), n))
+        owner[free] = -1
+        if len(new):
+            lanes_new = free[: len(new)]
+            owner[lanes_new] = new
+            nxt += len(new)
+            src = np.zeros(b, int)
+            src[lanes_new] = new
+            take = np.zeros(b, bool)
+            take[lanes_new] = True
+            fresh = start_all(problem, x0[src], settings)
+            state = refill(state, fresh, jnp.asarray(take))
+        if bar is not None:
+            evals = np.where(recorded, out["n_evals"], 0)
+            running = owner >= 0
+            evals[owner[running]] = np.asarray(state.n_evals)[running]
+            bar.update(
+                evals,
+                recorded,
+                recorded & out["converged"],
+                recorded & out["failed"],
+                final=bool(recorded.all()),
+            )
+        if recorded.all():
+            break
+    res = S.Result(**{k: jnp.asarray(v) for k, v in out.items()})
+    return res, compile_s, time.perf_counter() - t2
+
+
 def global_search(
     problem: P.Problem,
     *,
@@ -166,6 +245,7 @@ def global_search(
     log=print,
     progress: bool = True,
     warm_ctrl=None,
+    pool: int = POOL,
 ) -> SearchResult:
     """Random starts -> guesses -> one vmapped augmented-Lagrangian solve -> float64 certificate.
 
@@ -184,34 +264,10 @@ def global_search(
         f"  {strategy} guesses: {n_starts} starts ({int(n_ok)} solved the IK within "
         f"{guess.POSE_TRIES} random pelvis poses), {time.perf_counter() - t0:.1f} s"
     )
-    t1 = time.perf_counter()
-    state = start_all(problem, x0, settings)
-    # A call that runs no step compiles the solve (and fills jit's cache, which .lower().compile()
-    # does not, so that later calls with the same problem and settings reuse the program).
-    jax.block_until_ready(resume_all(problem, state, jnp.asarray(0, jnp.int32), settings))
-    compile_s = time.perf_counter() - t1
-    log(f"  compiled the batched solve in {compile_s:.1f} s; solving...")
-    t2 = time.perf_counter()
-    bar = Progress(n_starts, settings.max_evals) if progress else None
-    chunk = 0
-    while True:
-        chunk += CHUNK_EVALS
-        state = jax.block_until_ready(
-            resume_all(problem, state, jnp.asarray(chunk, jnp.int32), settings)
-        )
-        done = np.asarray(state.done)
-        if bar is not None:
-            bar.update(
-                np.asarray(state.n_evals),
-                done,
-                np.asarray(state.converged),
-                np.asarray(state.failed),
-                final=bool(done.all()),
-            )
-        if done.all():
-            break
-    res = S.result(state)
-    solve_s = time.perf_counter() - t2
+    res, compile_s, solve_s = solve_pool(
+        problem, x0, settings, pool=pool, log=log, progress=progress
+    )
+
     ctrl = problem.ctrl(res.x.astype(jnp.float64))
     cost, viol, dense = assess(problem, ctrl)
     viol = {k: np.asarray(v) for k, v in viol.items()}
@@ -577,7 +633,11 @@ def run_sweep(cases, out: Path, *, config_path=None, study: str | None = None) -
 
 
 def bench_search(
-    config="sweeps/paper.toml", starts=None, out="results/bench/search.json", against=None
+    config="sweeps/paper.toml",
+    starts=None,
+    out="results/bench/search.json",
+    against=None,
+    pool=POOL,
 ) -> dict:
     """Time a global search of a sweep's first case (its first `starts` starts) and tabulate every
     start: exact cost, certified or not, evaluations, stationarity. `against`: a solutions.npz of
@@ -591,7 +651,12 @@ def bench_search(
     problem = prepare(case, config)
     t = time.perf_counter()
     r = global_search(
-        problem, n_starts=case.n_starts, seed=case.seed, strategy=case.init, dtype=case.solver.dtype
+        problem,
+        n_starts=case.n_starts,
+        seed=case.seed,
+        strategy=case.init,
+        dtype=case.solver.dtype,
+        pool=pool,
     )
     wall = time.perf_counter() - t
     n, k = int(r.converged.sum()), case.n_starts
@@ -620,6 +685,7 @@ def bench_search(
     res = {
         "config": case.to_dict(),
         "n_starts": k,
+        "pool": min(pool, k),
         "n_converged": n,
         "n_stopped_on_test": int(np.sum(r.stopped_on_test)),
         "best_certified_J": float(cert_cost.min()) if n else None,
@@ -657,7 +723,8 @@ def _bench_search_md(res: dict) -> str:
     c = res["config"]
     lines = [
         f"# Search benchmark: the first {res['n_starts']} starts of case '{c['name']}' "
-        f"(seed {c['seed']}, init {c['init']}, budget {c['solver']['max_evals']} linearisations)",
+        f"(seed {c['seed']}, init {c['init']}, budget {c['solver']['max_evals']} linearisations, "
+        f"{res['pool']} lanes)",
         "",
         f"{res['n_converged']} of {res['n_starts']} certified; wall {res['wall_s']:.0f} s "
         f"(compile {res['compile_s']:.0f} s) on {res['cores']} cores, "

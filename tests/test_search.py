@@ -114,12 +114,28 @@ def test_a_diverging_start_does_not_disturb_the_others(small_problem, small_run)
 
     def solve(x0):
         state = search.start_all(prob, x0, settings)
-        return search.resume_all(prob, state, jnp.asarray(6, jnp.int32), settings)
+        return search.resume_all(prob, state, jnp.full((4,), 6, jnp.int32), settings)
 
     clean, poisoned = solve(x0), solve(x0.at[1].set(jnp.nan))
     assert bool(poisoned.failed[1]) and not bool(clean.failed[1])
     for i in (0, 2):
         np.testing.assert_array_equal(np.asarray(poisoned.x[i]), np.asarray(clean.x[i]))
+
+
+def test_a_pool_of_lanes_solves_every_start(small_problem, small_run):
+    """More starts than lanes (the search's own 4-lane program): a lane whose start is done takes
+    the next start from its beginning. Start 5 is NaN: it fails on its first evaluation, in a
+    lane that had finished another start, and disturbs nobody."""
+    prob = small_problem
+    ctrl, _ = search.initial_guesses(prob, search.jax.random.PRNGKey(3), 4, "arc", "float64")
+    x0 = prob.x_of(ctrl)
+    x0 = jnp.concatenate([x0, x0[:1], jnp.full_like(x0[:1], jnp.nan)])  # 6 starts, 4 lanes
+    settings = search.settings_of(SMALL)
+    res, _, _ = search.solve_pool(prob, x0, settings, pool=4, log=lambda s: None, progress=False)
+    n_evals, failed = np.asarray(res.n_evals), np.asarray(res.failed)
+    assert n_evals.shape == (6,) and bool(failed[5]) and int(n_evals[5]) == 1
+    assert np.all(n_evals[:5] > 1) and not failed[:5].any()
+    assert np.all(n_evals <= settings.max_evals)
 
 
 def test_start_i_is_the_same_in_any_batch(biped):
