@@ -197,13 +197,16 @@ def solve_pool(problem, x0, settings, *, pool=POOL, log=print, progress=True):
     while True:
         until = jnp.asarray(np.asarray(state.n_evals) + CHUNK_EVALS, jnp.int32)
         state = jax.block_until_ready(resume_all(problem, state, until, settings))
-        lanes = jax.tree.map(np.asarray, S.result(state))
         if out is None:
-            out = {k: np.zeros((n,) + v.shape[1:], v.dtype) for k, v in lanes._asdict().items()}
+            out = {
+                k: np.zeros((n,) + v.shape[1:], v.dtype)
+                for k, v in S.result(state)._asdict().items()
+            }
         done = np.asarray(state.done) & (owner >= 0)
-        for k, v in lanes._asdict().items():
-            out[k][owner[done]] = v[done]
-        recorded[owner[done]] = True
+        if done.any():  # copy results off the device only when a lane has finished
+            for k, v in S.result(state)._asdict().items():
+                out[k][owner[done]] = np.asarray(v)[done]
+            recorded[owner[done]] = True
         free = np.flatnonzero(done)
         new = np.arange(nxt, min(nxt + len(free), n))
         owner[free] = -1
@@ -707,8 +710,9 @@ def bench_search(
     }
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     io.write_json(out, res)
-    io.write_text(Path(out).with_suffix(".md"), _bench_search_md(res))
-    print(_bench_search_md(res))
+    md = _bench_search_md(res)
+    io.write_text(Path(out).with_suffix(".md"), md)
+    print(md)
     return res
 
 

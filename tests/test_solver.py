@@ -471,9 +471,8 @@ def test_penalty_grows_until_complementarity_is_met():
     complementarity one. The AL iterate x = (lam + mu) / (2 + mu) is within feas_tol from the
     first update, long before lam * |c| is small; if the penalty stopped growing there (at
     feas_tol) the multiplier would creep to 2 by a factor 2 / (2 + mu) = 0.98 per update and the
-    outer budget would end first (the
-    walking NLP's starts stalled this way at mu = 100). It must grow until the complementarity-
-    aware violation meets comp_tol too."""
+    outer budget would end first (the walking NLP's starts stalled this way at mu = 100). It must
+    grow until the complementarity-aware violation meets comp_tol too."""
 
     def fun(x):
         return x[0] ** 2, jnp.zeros((0,), x.dtype), jnp.array([1.0 - x[0]])
