@@ -1,7 +1,9 @@
-"""The `jaxwalk` command: sweep, report, bench, check.
+"""The `jaxwalk` command: energy-optimal walking steps for biped robots (sweep, report, verify,
+simulate, baseline, bench, check).
 
 Process-wide settings live here and nowhere else (no import-time side effects in the package):
 XLA flags must be set before jax is imported, and the persistent compilation cache is turned on.
+Bad input (a file, a key, an option) is an `io.InputError`: one line naming it, status 2.
 """
 
 from __future__ import annotations
@@ -10,6 +12,8 @@ import argparse
 import os
 import sys
 from pathlib import Path
+
+from jaxwalk.io import InputError, out_folder
 
 # XLA's new CPU fusion emitters blow up on the reverse pass of the unrolled Newton-Euler tree
 # (minutes to compile, ~50x slower to run); the classic emitters handle it well.
@@ -59,16 +63,44 @@ def cmd_check(args) -> int:
     return 0 if worst < 1e-8 else 1
 
 
+BENCH_SOLVERS = ("jaxwalk", "ipopt", "slsqp")
+
+
+def _positive(args, *names) -> None:
+    for name in names:
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise InputError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+
+
 def cmd_bench(args) -> int:
+    _positive(args, "starts", "via", "repeats", "pool")
+    if args.max_time <= 0:
+        raise InputError(f"--max-time must be > 0 s, got {args.max_time}")
+    solvers = tuple(args.solvers.split(","))
+    unknown = [n for n in solvers if n not in BENCH_SOLVERS]
+    if unknown:
+        raise InputError(
+            f"--solvers: unknown solver {unknown[0]!r} (choose from {', '.join(BENCH_SOLVERS)})"
+        )
+    if args.what != "dynamics":
+        from jaxwalk.config import load_sweep
+
+        load_sweep(args.config, starts=args.starts)  # a bad sweep file fails before any compile
+    if args.against is not None:
+        from jaxwalk import io
+
+        io.read_npz(args.against, ("cost", "converged"))
+    out = out_folder(args.out)
     setup_jax(x64=args.what in ("search", "peers"))  # searches and certificates are float64
     if args.what == "dynamics":
         from jaxwalk.bench import bench_dynamics
 
         bench_dynamics(
-            starts=args.starts,
+            starts=args.starts or 500,
             via=args.via,
             repeats=args.repeats,
-            out=args.out or "results/bench/dynamics.json",
+            out=out / "dynamics.json",
         )
         return 0
     if args.what == "peers":
@@ -76,9 +108,9 @@ def cmd_bench(args) -> int:
 
         bench_peers(
             config=args.config,
-            starts=args.starts if args.starts != 500 else 8,
-            out=args.out or "results/bench/peers",
-            solvers=tuple(args.solvers.split(",")),
+            starts=args.starts or 8,
+            out=out / "peers",
+            solvers=solvers,
             max_time=args.max_time,
         )
         return 0
@@ -87,7 +119,7 @@ def cmd_bench(args) -> int:
     bench_search(
         config=args.config,
         starts=args.starts,
-        out=args.out or "results/bench/search.json",
+        out=out / "search.json",
         against=args.against,
         pool=args.pool,
     )
@@ -95,14 +127,11 @@ def cmd_bench(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from jaxwalk.config import ConfigError, load_study, load_sweep
+    from jaxwalk.config import load_study, load_sweep
 
-    try:
-        cases = load_sweep(args.config, starts=args.starts, seed=args.seed)
-        study = load_study(args.config)
-    except ConfigError as e:
-        print(f"jaxwalk sweep: {e}", file=sys.stderr)
-        return 2
+    cases = load_sweep(args.config, starts=args.starts, seed=args.seed)
+    study = load_study(args.config)
+    out_folder(args.out, create=False)  # created once every case is checked
     setup_jax(x64=True)  # the solve runs in the case's dtype; the assessment is float64
     from jaxwalk.search import run_sweep
 
@@ -118,9 +147,14 @@ def cmd_verify(args) -> int:
     cases = _case_dirs("verify", Path(args.dir))
     if cases is None:
         return 2
-    failed = 0
+    failed = bad = 0
     for case_dir in cases:
-        r = recheck_case(case_dir)
+        try:
+            r = recheck_case(case_dir)
+        except InputError as e:  # reported; the other cases are still checked
+            print(f"jaxwalk verify: {e}", file=sys.stderr)
+            bad += 1
+            continue
         io.write_json(case_dir / "verification.json", r)
         worst = max(r["violations_at_via_points"].items(), key=lambda kv: kv[1])
         print(
@@ -130,7 +164,7 @@ def cmd_verify(args) -> int:
             f"{worst[0]} {worst[1]:.2e}"
         )
         failed += not r["passed"]
-    return 1 if failed else 0
+    return 2 if bad else 1 if failed else 0
 
 
 def cmd_report(args) -> int:
@@ -143,42 +177,51 @@ def cmd_report(args) -> int:
 
 def _load_case(cmd: str, case_dir: Path):
     """(plan, run, robot) of a case folder, or an error message for the user."""
-    from jaxwalk.robot import RobotError, load_robot
+    from jaxwalk.robot import load_robot
     from jaxwalk.simulate import load_plan
 
     plan, run = load_plan(case_dir)
     cfg = run.get("config")
-    if not isinstance(cfg, dict) or "stride" not in cfg or "width" not in cfg:
-        raise ValueError(f"{case_dir / 'run.json'}: missing key 'config' (stride, width)")
+    if not isinstance(cfg, dict) or not all(k in cfg for k in ("stride", "width", "step_time")):
+        raise InputError(f"{case_dir / 'run.json'}: key 'config' lacks stride, width or step_time")
     if not run.get("summary", {}).get("n_converged"):
         print(
             f"jaxwalk {cmd}: {case_dir}: warning: no start converged; best.npz is the least"
             " infeasible start",
             file=sys.stderr,
         )
-    try:
-        robot = load_robot(cfg.get("robot", "biped12"))
-    except RobotError as e:
-        raise ValueError(str(e)) from None
-    return plan, run, robot
+    return plan, run, load_robot(cfg.get("robot", "biped12"))
 
 
 def _open_case(cmd: str, args, case_dir: Path):
     """(plan, run, robot) of a case folder for jaxwalk simulate / baseline, or None after
     printing the one-line error."""
-    if args.steps < 1 or args.trials < 0:
-        print(f"jaxwalk {cmd}: --steps must be >= 1 and --trials >= 0", file=sys.stderr)
-        return None
     try:
         return _load_case(cmd, case_dir)
-    except (FileNotFoundError, ValueError) as e:
+    except InputError as e:
         print(f"jaxwalk {cmd}: {e}", file=sys.stderr)
         return None
+
+
+def _check_sim_options(args) -> None:
+    _positive(args, "steps")
+    if args.trials < 0:
+        raise InputError(f"--trials must be >= 0, got {args.trials}")
+    if getattr(args, "z_c", None) is not None and not args.z_c > 0:
+        raise InputError(f"--z-c must be a COM height > 0 m, got {args.z_c}")
+    if args.out is not None:
+        out_folder(args.out)
 
 
 def _case_dirs(cmd: str, root: Path) -> list[Path] | None:
     """The case folders a command runs on: ``root`` itself, or every case folder of a sweep
     folder; None (after the one-line error) when there is none."""
+    if root.is_file():
+        print(
+            f"jaxwalk {cmd}: {root}: is a file; give a case folder or a sweep folder",
+            file=sys.stderr,
+        )
+        return None
     if not root.is_dir():
         print(f"jaxwalk {cmd}: {root}: no such case folder", file=sys.stderr)
         return None
@@ -194,24 +237,30 @@ def _case_dirs(cmd: str, root: Path) -> list[Path] | None:
     return [root]
 
 
-def _sim_options(p) -> None:
+def _sim_options(p, what: str) -> None:
+    p.add_argument("case_dir", metavar="CASE_DIR", help=what)
+    p.add_argument("--steps", type=int, default=10, help="periodic steps to walk")
     p.add_argument(
-        "case_dir", help="a case folder written by jaxwalk sweep (simulate: or a sweep folder)"
+        "--trials",
+        type=int,
+        default=10,
+        help="perturbed executions besides the nominal one, each with its own draw of the "
+        "default model errors (masses and inertias +-10%%, elastic joints, force-sensor noise: "
+        "simulate.DEFAULT_ERRORS)",
     )
-    p.add_argument("--steps", type=int, default=10, help="steps to walk (default 10)")
-    p.add_argument(
-        "--trials", type=int, default=10, help="perturbed executions with the default model errors"
-    )
-    p.add_argument("--out", default=None, help="output folder (default: the case folder)")
+    p.add_argument("--out", default=None, help="output folder (default: the case folder itself)")
     p.add_argument(
         "--push",
         type=float,
         nargs=2,
         default=None,
         metavar=("FX", "FY"),
-        help="also push the pelvis in the perturbed trials, N, at t = 1.0 s for 0.1 s",
+        help="also push the pelvis in the perturbed trials with this force, N, at t = 1.0 s "
+        "for 0.1 s",
     )
-    p.add_argument("--no-balance", action="store_true", help="turn the eq. 20 balancer off")
+    p.add_argument(
+        "--no-balance", action="store_true", help="turn the ZMP balancer (paper eq. 20) off"
+    )
 
 
 def _walk(args, robot, plan, stride: float, width: float):
@@ -253,6 +302,7 @@ def cmd_simulate(args) -> int:
     # Offscreen rendering (the filmstrip): the GL backend is chosen when mujoco is first
     # imported, so before any import below.
     os.environ.setdefault("MUJOCO_GL", "egl")
+    _check_sim_options(args)
     cases = _case_dirs("simulate", Path(args.case_dir))
     if cases is None:
         return 2
@@ -281,7 +331,7 @@ def _simulate_case(args, case_dir: Path, out: Path) -> int:
     print(f"simulate {case_dir}: {args.steps} steps, nominal + {args.trials} perturbed trials")
     t0 = time.perf_counter()
     res, nominal = _walk(args, robot, plan, cfg["stride"], cfg["width"])
-    out.mkdir(parents=True, exist_ok=True)
+    out_folder(out)
     io.write_npz(out / "sim.npz", **nominal.arrays)
     film, error = _filmstrip("simulate", robot, nominal.arrays, out / "filmstrip.png")
     if error is not None:
@@ -309,6 +359,7 @@ def cmd_baseline(args) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     import time
 
+    _check_sim_options(args)
     case_dir = Path(args.case_dir)
     out = Path(args.out) if args.out else case_dir
     opened = _open_case("baseline", args, case_dir)
@@ -320,14 +371,10 @@ def cmd_baseline(args) -> int:
 
     from jaxwalk import io
     from jaxwalk.capture_point import baseline_plan
-    from jaxwalk.config import CaseConfig, ConfigError
+    from jaxwalk.config import CaseConfig
     from jaxwalk.report import report_simulation
 
-    try:
-        case = CaseConfig.from_dict(run["config"], source=str(case_dir / "run.json"))
-    except ConfigError as e:
-        print(f"jaxwalk baseline: {e}", file=sys.stderr)
-        return 2
+    case = CaseConfig.from_dict(run["config"], source=str(case_dir / "run.json"))
     z_c = args.z_c if args.z_c is not None else float(np.mean(plan["com"][:, 2]))
     t0 = time.perf_counter()
     bplan, pattern, info = baseline_plan(case, z_c=z_c)
@@ -336,7 +383,7 @@ def cmd_baseline(args) -> int:
         f"{info['planned_cost']:.2f} J (optimum {float(plan['cost']):.2f} J)"
     )
     res, nominal = _walk(args, robot, bplan, case.stride, case.width)
-    out.mkdir(parents=True, exist_ok=True)
+    out_folder(out)
     io.write_npz(
         out / "baseline_plan.npz",
         **bplan,
@@ -371,27 +418,120 @@ def cmd_baseline(args) -> int:
     return 0 if not res["fell"] else 1
 
 
+class _Help(argparse.RawDescriptionHelpFormatter):
+    """Show every option's default (unless its help says it), keep the examples' line breaks."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if action.default not in (None, False, argparse.SUPPRESS) and "(default" not in text:
+            text += " (default: %(default)s)"
+        return text
+
+
+def _command(sub, name: str, summary: str, example: str, fn):
+    c = sub.add_parser(
+        name,
+        help=summary,
+        description=summary[0].upper() + summary[1:] + ".",
+        epilog="example:\n  " + example,
+        formatter_class=_Help,
+    )
+    c.set_defaults(fn=fn)
+    return c
+
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="jaxwalk", description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="cmd", required=True)
-    s = sub.add_parser("sweep", help="global search for every case of a sweep file")
-    s.add_argument("config", help="TOML sweep file, e.g. sweeps/paper.toml")
+    p = argparse.ArgumentParser(
+        prog="jaxwalk",
+        description=__doc__.split("\n\n")[0].replace("\n", " "),
+        epilog="`jaxwalk COMMAND --help` explains a command. Start with:\n"
+        "  jaxwalk sweep sweeps/paper.toml --out out/paper\n  jaxwalk simulate out/paper/paper",
+        formatter_class=_Help,
+    )
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+    s = _command(
+        sub,
+        "sweep",
+        "global search (random starts, batched solve, float64 certificate) for every case of a "
+        "sweep file; one folder per case, resumes where it stopped",
+        "jaxwalk sweep sweeps/paper.toml --out out/paper --starts 64",
+        cmd_sweep,
+    )
+    s.add_argument("config", metavar="CONFIG", help="TOML sweep file, e.g. sweeps/paper.toml")
     s.add_argument("--out", default="out", help="output folder (one subfolder per case)")
     s.add_argument("--starts", type=int, default=None, help="override n_starts of every case")
     s.add_argument("--seed", type=int, default=None, help="override seed of every case")
-    s.set_defaults(fn=cmd_sweep)
-    r = sub.add_parser("report", help="rebuild figures and summary.md from saved files")
-    r.add_argument("dir")
-    r.set_defaults(fn=cmd_report)
-    b = sub.add_parser("bench", help="benchmarks, written as JSON under results/bench/")
-    b.add_argument("what", choices=["dynamics", "search", "peers"])
-    b.add_argument("--starts", type=int, default=500)
-    b.add_argument("--via", type=int, default=48)
-    b.add_argument("--repeats", type=int, default=5)
-    b.add_argument("--config", default="sweeps/paper.toml")
-    b.add_argument("--out", default=None)
+    r = _command(
+        sub,
+        "report",
+        "rebuild the figures and summary.md of every case under a folder from its saved files",
+        "jaxwalk report out/paper",
+        cmd_report,
+    )
+    r.add_argument("dir", metavar="DIR", help="a case folder, or a sweep folder of case folders")
+    v = _command(
+        sub,
+        "verify",
+        "re-check saved cases with MuJoCo C (mj_inverse, mj_jac, mj_kinematics): dynamics rule, "
+        "cost and every constraint at the via points; writes verification.json",
+        "jaxwalk verify out/paper",
+        cmd_verify,
+    )
+    v.add_argument("dir", metavar="DIR", help="a case folder, or a sweep folder of case folders")
+    m = _command(
+        sub,
+        "simulate",
+        "walk a case's best step in closed loop in MuJoCo: the nominal model and perturbed "
+        "trials; writes sim.json, sim.npz, figures and a filmstrip",
+        "jaxwalk simulate out/paper/paper --steps 10 --trials 10",
+        cmd_simulate,
+    )
+    _sim_options(m, "a case folder written by jaxwalk sweep, or a sweep folder (every case)")
+    bl = _command(
+        sub,
+        "baseline",
+        "the capture-point (DCM) walking pattern for a case's stride, width and step time, "
+        "executed like the optimum; writes baseline.json, and the summary compares the two",
+        "jaxwalk baseline out/paper/paper --trials 10",
+        cmd_baseline,
+    )
+    _sim_options(bl, "a case folder written by jaxwalk sweep (its gait and optimum)")
+    bl.add_argument(
+        "--z-c",
+        type=float,
+        default=None,
+        help="COM height of the pattern, m (default: the optimum's mean COM height)",
+    )
+    b = _command(
+        sub,
+        "bench",
+        "benchmarks, each side by side with its reference in one run, as JSON (and markdown) "
+        "in --out",
+        "jaxwalk bench search --starts 32 --out results/bench",
+        cmd_bench,
+    )
     b.add_argument(
-        "--solvers", default="jaxwalk,ipopt,slsqp", help="peers: comma-separated solvers to run"
+        "what",
+        choices=["dynamics", "search", "peers"],
+        help="dynamics: batched inverse dynamics against MuJoCo C; search: the paper case's "
+        "first starts, per start; peers: the same starts by IPOPT and SLSQP",
+    )
+    b.add_argument("--out", default="out/bench", help="output folder")
+    b.add_argument(
+        "--starts",
+        type=int,
+        default=None,
+        help="starts (dynamics: 500; search: the sweep's n_starts; peers: 8)",
+    )
+    b.add_argument("--via", type=int, default=48, help="dynamics: via points per start")
+    b.add_argument("--repeats", type=int, default=5, help="dynamics: timed repeats")
+    b.add_argument(
+        "--config", default="sweeps/paper.toml", help="search, peers: sweep file (first case)"
+    )
+    b.add_argument(
+        "--solvers",
+        default="jaxwalk,ipopt,slsqp",
+        help="peers: comma-separated solvers to run (ipopt needs pip install -e '.[peers]')",
     )
     b.add_argument(
         "--max-time", type=float, default=1800.0, help="peers: CPU seconds per start per peer"
@@ -404,28 +544,22 @@ def main(argv=None) -> int:
     b.add_argument(
         "--pool", type=int, default=64, help="search: lanes of the batched solve (refilled)"
     )
-    b.set_defaults(fn=cmd_bench)
-    v = sub.add_parser("verify", help="re-check saved cases with MuJoCo C (verification.json)")
-    v.add_argument("dir")
-    v.set_defaults(fn=cmd_verify)
-    m = sub.add_parser("simulate", help="walk a case's best step in closed loop in MuJoCo")
-    _sim_options(m)
-    m.set_defaults(fn=cmd_simulate)
-    bl = sub.add_parser("baseline", help="capture-point baseline for a case's gait, simulated")
-    _sim_options(bl)
-    bl.add_argument(
-        "--z-c",
-        type=float,
-        default=None,
-        help="COM height of the pattern, m (default: the optimum's mean COM height)",
+    c = _command(
+        sub,
+        "check",
+        "print a robot and check its batched dynamics against MuJoCo C on random states",
+        "jaxwalk check --robot assets/biped12/robot.toml",
+        cmd_check,
     )
-    bl.set_defaults(fn=cmd_baseline)
-    c = sub.add_parser("check", help="print a robot and check its dynamics against MuJoCo C")
-    c.add_argument("--robot", default="biped12")
-    c.set_defaults(fn=cmd_check)
+    c.add_argument(
+        "--robot", default="biped12", help="a robot name under assets/, or a robot.toml path"
+    )
     args = p.parse_args(argv)
     try:
         return args.fn(args)
+    except InputError as e:
+        print(f"jaxwalk {args.cmd}: {e}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -52,6 +52,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from jaxwalk.io import InputError
+
 __all__ = [
     "INIT_STRATEGIES",
     "CaseConfig",
@@ -71,7 +73,7 @@ configuration) and ``arc`` (IK along a lifted swing-foot arc, our stand-in for t
 DTYPES = ("float32", "float64")
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """An invalid sweep file or value. The message names the file, the case and the key."""
 
 
@@ -341,7 +343,11 @@ _CASE_RULES: dict[str, Check] = {
     "n_ctrl": _integer(
         ge=6, note="each boundary fixes 3 control points of a cubic B-spline per joint"
     ),
-    "n_via": _integer(ge=2, note="the via points include t = 0 and t = step_time"),
+    "n_via": _integer(
+        ge=4,
+        note="the via points include t = 0 and t = step_time, and the floor rows need two "
+        "between them",
+    ),
     "n_starts": _integer(ge=1),
     "seed": _integer(ge=0, lt=2**32),
     "init": _choice(*INIT_STRATEGIES),
@@ -522,7 +528,14 @@ def load_sweep(
             )
         seen[name.casefold()] = i
         settings = _merge(defaults, _parse_table(case_raw, f"{path}: case '{name}'"))
-        cases.append(_build(name, {**settings, **overrides}))
+        case = _build(name, {**settings, **overrides})
+        if case.warm_starts > case.n_starts:
+            raise ConfigError(
+                f"{path}: case '{name}': key 'warm_starts' = {case.warm_starts} is more than "
+                f"its n_starts = {case.n_starts}"
+                + (" (set by --starts)" if "n_starts" in overrides else "")
+            )
+        cases.append(case)
     return cases
 
 

@@ -18,6 +18,7 @@ import json
 import math
 import os
 import secrets
+import zipfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any
@@ -25,7 +26,11 @@ from typing import IO, Any
 import numpy as np
 
 __all__ = [
+    "BEST_KEYS",
     "CASE_FILES",
+    "InputError",
+    "MissingInput",
+    "out_folder",
     "atomic_open",
     "case_complete",
     "read_case",
@@ -41,6 +46,20 @@ __all__ = [
 
 CASE_FILES = ("run.json", "solutions.npz", "best.npz")
 """The files of a complete case folder (results.md)."""
+
+BEST_KEYS = ("t", "qpos", "qvel", "qacc", "tau", "wrench", "zmp", "com", "cost")
+"""The arrays of best.npz that results.md promises (jaxwalk also saves ``ctrl`` and more)."""
+
+
+class InputError(ValueError):
+    """Input the user gave that cannot be used: a file that is missing, corrupt or lacks a key,
+    a bad value or option. The message names the file (or option) and what is wrong, in one
+    line; the command line prints it and exits with status 2, without a traceback."""
+
+
+class MissingInput(InputError, FileNotFoundError):
+    """An input file or folder that does not exist (also a FileNotFoundError)."""
+
 
 PathLike = str | os.PathLike[str]
 
@@ -176,27 +195,70 @@ def save_figure(fig: Any, path: PathLike, *, dpi: float = 120) -> Path:
     return write_bytes(path, buf.getvalue())
 
 
-def read_json(path: PathLike) -> Any:
-    """Read a JSON file; errors name the file."""
+def read_json(path: PathLike, keys: tuple[str, ...] = ()) -> Any:
+    """Read a JSON file (an object with ``keys`` at its top, if given); errors name the file."""
     path = Path(path)
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        doc = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: missing") from None
+        raise MissingInput(f"{path}: missing") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a folder, not a JSON file") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{path}: not valid JSON: {e}") from None
+        raise InputError(f"{path}: not valid JSON (truncated or corrupt?): {e}") from None
+    if keys and not isinstance(doc, dict):
+        raise InputError(f"{path}: expected a JSON object, found {type(doc).__name__}")
+    _require(path, keys, doc)
+    return doc
 
 
-def read_npz(path: PathLike) -> dict[str, np.ndarray]:
-    """Read a whole .npz into a dict of arrays (without pickle); errors name the file."""
+def read_npz(path: PathLike, keys: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Read a whole .npz into a dict of arrays (without pickle), which must hold ``keys``;
+    errors name the file."""
     path = Path(path)
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+        z = np.load(path, allow_pickle=False)
+        if not isinstance(z, np.lib.npyio.NpzFile):  # a bare .npy: np.load gives one array
+            raise InputError(f"{path}: a single .npy array, not an .npz archive")
+        with z:
+            arrays = {k: z[k] for k in z.files}
     except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: missing") from None
-    except (OSError, ValueError) as e:  # not a zip, truncated, or pickled objects
-        raise ValueError(f"{path}: cannot read as .npz: {e}") from None
+        raise MissingInput(f"{path}: missing") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a folder, not an .npz file") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        if isinstance(e, InputError):
+            raise
+        # np.load takes anything that is not a zip or .npy for a pickle, and says so: that is
+        # never what a jaxwalk file holds, so say what it is.
+        why = "empty" if path.stat().st_size == 0 else "not a readable .npz (truncated or corrupt)"
+        raise InputError(f"{path}: {why}") from None
+    _require(path, keys, arrays)
+    return arrays
+
+
+def _require(path: Path, keys: tuple[str, ...], doc: Mapping) -> None:
+    missing = [k for k in keys if k not in doc]
+    if missing:
+        raise InputError(
+            f"{path}: lacks key{'s' if len(missing) > 1 else ''} {', '.join(map(repr, missing))}"
+            " (written by another version, or not a jaxwalk file?)"
+        )
+
+
+def out_folder(path: PathLike, create: bool = True) -> Path:
+    """An output folder, created if missing (unless ``create`` is false: only checked);
+    InputError if it is a file or cannot be made."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{path}: is a file, not an output folder")
+    if not create:
+        return path
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"{path}: cannot create the output folder: {e.strerror}") from None
+    return path
 
 
 def case_complete(case_dir: PathLike) -> bool:
@@ -224,16 +286,16 @@ def read_case(case_dir: PathLike) -> dict[str, Any]:
     """
     case_dir = Path(case_dir)
     if not case_dir.is_dir():
-        raise FileNotFoundError(f"{case_dir}: no such case folder")
+        raise MissingInput(f"{case_dir}: no such case folder")
     missing = [name for name in CASE_FILES if not (case_dir / name).is_file()]
     if missing:
-        raise FileNotFoundError(
+        raise MissingInput(
             f"{case_dir}: case folder lacks {', '.join(missing)}"
             " (an interrupted sweep? rerun it to complete the case)"
         )
     return {
         "dir": case_dir,
-        "run": read_json(case_dir / "run.json"),
+        "run": read_json(case_dir / "run.json", ("config", "summary")),
         "solutions": read_npz(case_dir / "solutions.npz"),
-        "best": read_npz(case_dir / "best.npz"),
+        "best": read_npz(case_dir / "best.npz", BEST_KEYS),
     }

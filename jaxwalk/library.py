@@ -76,7 +76,7 @@ def _point(folder: Path) -> GridPoint:
     cfg, summary = run.get("config") or {}, run.get("summary") or {}
     for key in ("stride", "step_time", "n_ctrl"):
         if cfg.get(key) is None:
-            raise ValueError(f"{path}: lacks key 'config.{key}'")
+            raise io.InputError(f"{path}: lacks key 'config.{key}'")
     n_conv = int(summary.get("n_converged") or 0)
 
     def num(x: Any) -> float | None:
@@ -137,13 +137,13 @@ class GaitLibrary:
         """
         folder = Path(folder)
         if not folder.is_dir():
-            raise FileNotFoundError(f"{folder}: no such gait library folder")
+            raise io.MissingInput(f"{folder}: no such gait library folder")
         sweep_path = folder / "sweep.json"
         if sweep_path.is_file():
             sweep = io.read_json(sweep_path)
             names = sweep.get("cases") if isinstance(sweep, dict) else None
             if not (isinstance(names, list) and all(isinstance(n, str) for n in names)):
-                raise ValueError(f"{sweep_path}: key 'cases' must be a list of case names")
+                raise io.InputError(f"{sweep_path}: key 'cases' must be a list of case names")
         else:
             names = sorted(p.name for p in folder.iterdir() if p.is_dir())
         complete = [n for n in names if io.case_complete(folder / n)]
@@ -155,14 +155,14 @@ class GaitLibrary:
                 if sweep_path.is_file()
                 else ("there is no sweep.json")
             )
-            raise FileNotFoundError(
+            raise io.MissingInput(
                 f"{folder}: no complete case folder (a case folder needs "
                 f"{', '.join(io.CASE_FILES)}; {where})"
             )
         points = tuple(_point(folder / n) for n in complete)
         widths = sorted({p.width for p in points if p.width is not None})
         if len(widths) > 1:  # a library is a stride x step-time grid at one width
-            raise ValueError(
+            raise io.InputError(
                 f"{folder}: the cases have different widths {widths} m; a gait library is a "
                 "grid over stride and step time at one width"
             )
@@ -175,7 +175,7 @@ class GaitLibrary:
                 int(np.argmin(np.abs(np.subtract(times, p.step_time)))),
             )
             if key in seen:
-                raise ValueError(
+                raise io.InputError(
                     f"{folder}: cases '{seen[key]}' and '{p.case}' are the same grid point "
                     f"(stride {p.stride} m, step time {p.step_time} s)"
                 )
@@ -210,7 +210,7 @@ class GaitLibrary:
         if p is None:
             near = sorted(self.points, key=lambda q: self._distance(q, stride, step_time))[:4]
             listed = ", ".join(f"({q.stride:g} m, {q.step_time:g} s) {q.case}" for q in near)
-            raise ValueError(
+            raise io.InputError(
                 f"{self.folder}: (stride {stride:g} m, step time {step_time:g} s) is not a "
                 f"complete grid point of the library ({self._range()}); nearest grid points: "
                 f"{listed}"
@@ -236,7 +236,7 @@ class GaitLibrary:
         """
         p = self.grid_point(stride, step_time)
         if not p.converged:
-            raise ValueError(
+            raise io.InputError(
                 f"{p.folder}: grid point (stride {p.stride:g} m, step time {p.step_time:g} s) "
                 "has no certified start (no gait)"
             )
@@ -246,7 +246,7 @@ class GaitLibrary:
         path = p.folder / "best.npz"
         best = io.read_npz(path)
         if "ctrl" not in best:
-            raise ValueError(f"{path}: lacks array 'ctrl' (the best control points, (12, Np))")
+            raise io.InputError(f"{path}: lacks array 'ctrl' (the best control points, (12, Np))")
         return np.asarray(best["ctrl"], dtype=float)
 
     def warm_start(self, stride: float, step_time: float) -> np.ndarray:
@@ -280,7 +280,7 @@ class GaitLibrary:
         t0, t1 = self.step_times[0], self.step_times[-1]
         inside_s = s0 - GRID_TOL <= stride <= s1 + GRID_TOL
         if not (inside_s and t0 - GRID_TOL <= step_time <= t1 + GRID_TOL):
-            raise ValueError(
+            raise io.InputError(
                 f"{self.folder}: (stride {stride:g} m, step time {step_time:g} s) is outside the "
                 f"library's grid: {self._range()}"
             )
@@ -297,7 +297,7 @@ class GaitLibrary:
                 return sum(w * ctrls[k] for k, w in weights.items())
         ok = [p for p in self.points if p.converged]
         if not ok:
-            raise ValueError(f"{self.folder}: no grid point converged; nothing to start from")
+            raise io.InputError(f"{self.folder}: no grid point converged; nothing to start from")
         nearest = min(ok, key=lambda p: self._distance(p, stride, step_time))  # first on ties
         return self._ctrl(nearest)
 

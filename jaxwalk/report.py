@@ -68,7 +68,7 @@ _REQUIRED = {
 }
 
 
-class ReportError(ValueError):
+class ReportError(io.InputError):
     """A case folder's files lack a field the report needs; the message names file and field."""
 
 
@@ -971,14 +971,16 @@ def report_dir(out_dir: str | os.PathLike[str]) -> list[Path]:
             a file (named); ReportError: a needed field is missing (named).
     """
     out_dir = Path(out_dir)
+    if out_dir.is_file():
+        raise io.InputError(f"{out_dir}: is a file; give a case folder or a sweep folder")
     if not out_dir.is_dir():
-        raise FileNotFoundError(f"{out_dir}: no such folder")
+        raise io.MissingInput(f"{out_dir}: no such folder")
     if (out_dir / "run.json").is_file():
         cases = [out_dir]
     else:
         cases = sorted(p for p in out_dir.iterdir() if (p / "run.json").is_file())
     if not cases:
-        raise FileNotFoundError(f"{out_dir}: no case folders (no */run.json)")
+        raise io.MissingInput(f"{out_dir}: no case folders (no */run.json)")
     written = [path for case_dir in cases for path in report_case(case_dir)]
     if len(cases) > 1 or cases[0] != out_dir:
         written.append(io.write_text(out_dir / "summary.md", sweep_markdown(cases)))

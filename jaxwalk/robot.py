@@ -1,7 +1,7 @@
 """Robot loading: a floating-base biped MJCF plus its robot spec (robot.toml).
 
 Names become index arrays here, once; nothing inside jit looks a name up. The robot spec format
-is described in assets/README.md and ../shared/spec/robot.md.
+is described in assets/README.md and docs/robot.md.
 """
 
 from __future__ import annotations
@@ -15,11 +15,13 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from jaxwalk.io import InputError
+
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 SIDES = ("left", "right")
 
 
-class RobotError(ValueError):
+class RobotError(InputError):
     """A robot spec or MJCF that cannot be used; the message names the file and the item."""
 
 
@@ -191,7 +193,7 @@ def load_robot(name_or_path="biped12") -> Robot:
     try:
         model = mujoco.MjModel.from_xml_path(str(mjcf))
     except ValueError as e:
-        raise RobotError(f"{mjcf}: MuJoCo could not load it: {e}") from None
+        raise RobotError(f"{mjcf}: MuJoCo could not load it: {' '.join(str(e).split())}") from None
 
     free = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
     if len(free) != 1 or free[0] != 0:

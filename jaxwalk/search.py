@@ -24,7 +24,7 @@ from jaxwalk import problem as P
 from jaxwalk import solver as S
 from jaxwalk.certify import Certificate, certify_kkt_point
 from jaxwalk.config import CaseConfig, ConfigError, check_against_robot
-from jaxwalk.robot import RobotError, load_robot
+from jaxwalk.robot import load_robot
 from jaxwalk.verify import verify_best
 
 
@@ -54,8 +54,9 @@ def settings_of(case: CaseConfig) -> S.Settings:
     )
 
 
-def prepare(case: CaseConfig, path=None) -> P.Problem:
-    """Load the robot, reject what it cannot walk (naming the key), build the problem."""
+def check_case(case: CaseConfig, path=None):
+    """Reject what the search cannot do or the robot cannot walk, naming the file and key, before
+    anything compiles. Returns the loaded robot."""
     if not case.periodic:
         where = f"{path}: case '{case.name}'" if path else f"case '{case.name}'"
         raise ConfigError(
@@ -72,7 +73,53 @@ def prepare(case: CaseConfig, path=None) -> P.Problem:
         knee_limits=tuple(knee[0]) if knee else (-np.inf, np.inf),
         path=path,
     )
-    return P.make_problem(robot, case)
+    return robot
+
+
+def prepare(case: CaseConfig, path=None) -> P.Problem:
+    """Load the robot, reject what it cannot walk (naming the key), build the problem."""
+    return P.make_problem(check_case(case, path), case)
+
+
+def memory_needed(problem: P.Problem) -> int:
+    """Bytes a search of the problem's case holds for its starts, a lower bound: per start the
+    float64 iterate, multipliers and constraint values of its solution and certificate (four
+    copies of n + m_eq + m_in) and the constraint values of the dense-grid assessment. The pool's
+    lanes add a fixed amount that does not grow with the starts (about 6.5 GB RSS for 64 lanes of
+    the paper case, measured)."""
+    rows = P.nlp_rows(problem)
+    dense = P.row_samples(problem, len(problem.dense_t))
+    m_dense = sum(len(dense[g]) for g in P.IN_GROUPS)
+    per_start = 8 * (4 * (problem.n_free + len(rows["eq"]) + len(rows["in"])) + m_dense)
+    return problem.case.n_starts * per_start
+
+
+def check_memory(problem: P.Problem, path=None) -> None:
+    """Refuse a search whose starts alone would not fit in the memory this machine has free."""
+    case = problem.case
+    need = memory_needed(problem)
+    free = _memory_available()
+    if free is not None and need > free:
+        where = f"{path}: case '{case.name}'" if path else f"case '{case.name}'"
+        raise ConfigError(
+            f"{where}: key 'n_starts' = {case.n_starts} needs at least {need / 2**30:.1f} GiB "
+            f"({need / case.n_starts / 2**10:.0f} KiB per start) and {free / 2**30:.1f} GiB is "
+            f"free; use at most {int(free // (need / case.n_starts))} starts per case"
+        )
+
+
+def _memory_available() -> int | None:
+    """Free memory of the default device: the accelerator's own, or the host's MemAvailable."""
+    stats = jax.devices()[0].memory_stats() if jax.devices()[0].platform != "cpu" else None
+    if stats and "bytes_limit" in stats:
+        return int(stats["bytes_limit"] - stats.get("bytes_in_use", 0))
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
 
 
 @functools.partial(jax.jit, static_argnames=("problem", "n", "strategy", "dtype"))
@@ -600,7 +647,16 @@ def run_sweep(cases, out: Path, *, config_path=None, study: str | None = None) -
     ``out/sweep.json`` records the sweep (file, study kind, case names in order) so that
     ``jaxwalk report`` can rebuild the study's files; the study's files are written at the end.
     """
-    out.mkdir(parents=True, exist_ok=True)
+    io.out_folder(out, create=False)
+    # Every case is checked (against its robot, and its starts against the free memory) before
+    # the first compiles, or anything is written: a bad last case must not cost the first one's
+    # search.
+    problems = {}
+    for case in cases:
+        if not io.case_complete(out / case.name):
+            problems[case.name] = prepare(case, config_path)
+            check_memory(problems[case.name], config_path)
+    io.out_folder(out)
     io.write_json(
         out / "sweep.json",
         {
@@ -617,11 +673,7 @@ def run_sweep(cases, out: Path, *, config_path=None, study: str | None = None) -
 
                 report_case(out / case.name)
             continue
-        try:
-            run_case(case, out, config_path=config_path)
-        except (ConfigError, RobotError) as e:
-            print(f"jaxwalk sweep: {e}", file=sys.stderr)
-            return 2
+        run_case(case, out, config_path=config_path, problem=problems[case.name])
     done = [out / c.name for c in cases if io.case_complete(out / c.name)]
     if len(done) > 1:  # the sweep's own table, one row per case (as `jaxwalk report` writes it)
         from jaxwalk.report import sweep_markdown

@@ -430,7 +430,9 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
     cols = np.concatenate([np.arange(6), legv])  # free + leg dofs (locked joints stay put)
     act = _actuator_of_dof(robot, m)
     if (act < 0).any():
-        raise ValueError(f"{robot.mjcf_path}: every leg joint needs a motor actuator")
+        from jaxwalk.robot import RobotError
+
+        raise RobotError(f"{robot.mjcf_path}: every leg joint needs a motor actuator")
     lo, hi = robot.torque_limit[:, 0], robot.torque_limit[:, 1]
     elastic = e.joint_stiffness > 0
     armature = m.dof_armature[legv].copy()
@@ -650,13 +652,14 @@ def load_plan(case_dir: str | Path) -> tuple[dict, dict]:
 
     case_dir = Path(case_dir)
     if not case_dir.is_dir():
-        raise FileNotFoundError(f"{case_dir}: no such case folder")
+        raise io.MissingInput(f"{case_dir}: no such case folder")
     for name in ("run.json", "best.npz"):
         if not (case_dir / name).is_file():
-            raise FileNotFoundError(
+            raise io.MissingInput(
                 f"{case_dir}: missing {name} (run `jaxwalk sweep` for this case first)"
             )
-    return io.read_npz(case_dir / "best.npz"), io.read_json(case_dir / "run.json")
+    run = io.read_json(case_dir / "run.json", ("config",))
+    return io.read_npz(case_dir / "best.npz", io.BEST_KEYS), run
 
 
 # --- the commands: jaxwalk simulate / jaxwalk baseline ----------------------------------------

@@ -108,23 +108,23 @@ def read_sweep(out_dir: PathLike) -> dict[str, Any]:
     """
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
-        raise FileNotFoundError(f"{out_dir}: no such sweep folder")
+        raise io.MissingInput(f"{out_dir}: no such sweep folder")
     path = out_dir / "sweep.json"
     if not path.is_file():
-        raise FileNotFoundError(
+        raise io.MissingInput(
             f"{path}: missing (a sweep folder written by `jaxwalk sweep` holds sweep.json)"
         )
     sweep = io.read_json(path)
     if not isinstance(sweep, dict):
-        raise ValueError(f"{path}: must hold a JSON object, got {type(sweep).__name__}")
+        raise io.InputError(f"{path}: must hold a JSON object, got {type(sweep).__name__}")
     if "cases" not in sweep:
-        raise ValueError(f"{path}: lacks key 'cases' (the case names of the sweep, in order)")
+        raise io.InputError(f"{path}: lacks key 'cases' (the case names of the sweep, in order)")
     cases = sweep["cases"]
     if not (isinstance(cases, list) and all(isinstance(c, str) and c for c in cases)):
-        raise ValueError(f"{path}: key 'cases' must be a list of case names (strings)")
+        raise io.InputError(f"{path}: key 'cases' must be a list of case names (strings)")
     study = sweep.get("study")
     if study is not None and study not in _WRITERS:
-        raise ValueError(
+        raise io.InputError(
             f"{path}: key 'study' must be one of {', '.join(_WRITERS)} or null, got {study!r}"
         )
     return {"config_path": sweep.get("config_path"), "study": study, "cases": list(cases)}
@@ -147,7 +147,7 @@ def _need(run: Mapping[str, Any], dotted: str) -> Any:
     """A field every study needs; ValueError naming the file and key where it is missing."""
     value = _get(run, dotted)
     if value is None:
-        raise ValueError(f"{run['dir'] / 'run.json'}: lacks key '{dotted}'")
+        raise io.InputError(f"{run['dir'] / 'run.json'}: lacks key '{dotted}'")
     return value
 
 
@@ -684,7 +684,7 @@ def library(out_dir: PathLike) -> list[Path]:
     for r in rows:
         i, j = _index(times, r["step_time"]), _index(strides, r["stride"])
         if case[i, j] is not None:
-            raise ValueError(
+            raise io.InputError(
                 f"{out_dir}: cases '{case[i, j]}' and '{r['case']}' are the same grid point "
                 f"(stride {r['stride']} m, step time {r['step_time']} s); a library holds one "
                 "case per point"
@@ -983,7 +983,7 @@ def warm_vs_cold(library_dir: PathLike, cold_dir: PathLike) -> Path:
     library_dir, cold_dir = Path(library_dir), Path(cold_dir)
     for folder in (library_dir, cold_dir):
         if not folder.is_dir():
-            raise FileNotFoundError(f"{folder}: no such folder")
+            raise io.MissingInput(f"{folder}: no such folder")
     cold_runs, warm_runs = _case_runs(cold_dir), _case_runs(library_dir)
     rows, skipped = [], []
     for name, cold in cold_runs.items():

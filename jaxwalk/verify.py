@@ -173,8 +173,8 @@ def recheck_case(case_dir, *, tol: float | None = None) -> dict:
     from jaxwalk.robot import load_robot
 
     case_dir = Path(case_dir)
-    run = io.read_json(case_dir / "run.json")
-    best = io.read_npz(case_dir / "best.npz")
+    run = io.read_json(case_dir / "run.json", ("config",))
+    best = io.read_npz(case_dir / "best.npz", (*io.BEST_KEYS, "ctrl"))
     case = CaseConfig.from_dict(run["config"], source=str(case_dir / "run.json"))
     tol = case.solver.tol if tol is None else tol
     robot = load_robot(case.robot)

@@ -19,7 +19,7 @@ from jaxwalk.config import (
 
 REPO = Path(__file__).resolve().parents[1]
 
-# biped12 (spec/robot.md): hip centre to sole 0.40 + 0.40 + 0.10 m, hips at +-0.09 m,
+# biped12 (docs/robot.md): hip centre to sole 0.40 + 0.40 + 0.10 m, hips at +-0.09 m,
 # sole 0.095 m wide, knee 0..2.2 rad.
 BIPED12 = {
     "leg_reach": 0.90,
@@ -156,7 +156,7 @@ def test_config_error_is_a_value_error():
         ("width = 0", "width", "> 0, got 0"),
         ("step_time = -0.8", "step_time", "must be > 0, got -0.8"),
         ("n_ctrl = 5", "n_ctrl", ">= 6, got 5"),
-        ("n_via = 1", "n_via", ">= 2, got 1"),
+        ("n_via = 3", "n_via", ">= 4, got 3"),
         ("n_starts = 0", "n_starts", ">= 1, got 0"),
         ("seed = -1", "seed", ">= 0, got -1"),
         ('init = "rrt"', "init", "one of 'line', 'arc', got 'rrt'"),

@@ -115,7 +115,8 @@ def test_fsync_happens_before_the_rename(tmp_path, monkeypatch):
 
 def complete_case(folder):
     io.write_npz(folder / "solutions.npz", cost=np.ones(2))
-    io.write_npz(folder / "best.npz", t=np.linspace(0, 1, 3))
+    best = {k: np.zeros(3) for k in io.BEST_KEYS}  # every key results.md promises
+    io.write_npz(folder / "best.npz", **{**best, "t": np.linspace(0, 1, 3)})
     io.write_json(folder / "run.json", {"config": {}, "summary": {"n_converged": 2}})
     return folder
 
@@ -148,6 +149,14 @@ def test_read_case(tmp_path):
 def test_read_case_names_the_missing_file(tmp_path, missing):
     (complete_case(tmp_path) / missing).unlink()
     with pytest.raises(FileNotFoundError, match=f"lacks {missing}"):
+        io.read_case(tmp_path)
+
+
+def test_read_case_names_a_missing_key(tmp_path):
+    best = io.read_npz(complete_case(tmp_path) / "best.npz")
+    del best["wrench"]
+    io.write_npz(tmp_path / "best.npz", **best)
+    with pytest.raises(io.InputError, match=r"best\.npz: lacks key 'wrench'"):
         io.read_case(tmp_path)
 
 
