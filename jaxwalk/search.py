@@ -433,19 +433,59 @@ def warm_start_source(case: CaseConfig, out: Path) -> tuple[str | None, np.ndarr
 
 
 def _versions() -> dict:
+    """Which code and which machine made a result (run.json ``versions``)."""
     from importlib.metadata import version
 
     return {
         "jaxwalk": version("jaxwalk"),
         "jax": jax.__version__,
+        "jaxlib": version("jaxlib"),
         "mujoco": mujoco.__version__,
+        "numpy": np.__version__,
+        "python": sys.version.split()[0],
         "commit": _git_commit(),
+        "machine": _machine(),
     }
 
 
+@functools.cache
+def _machine() -> dict:
+    """CPU model and the vector ISA XLA may use, jax backend and devices, XLA flags."""
+    import os
+    import platform
+
+    model, flags = platform.processor() or platform.machine(), set()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "model name":
+                model = value.strip()
+            elif key.strip() == "flags":
+                flags = set(value.split())
+                break
+    except OSError:
+        pass
+    isa = [
+        f
+        for f in ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16", "amx_tile")
+        if f in flags
+    ]
+    return {
+        "cpu": model,
+        "arch": platform.machine(),
+        "isa": isa,
+        "cores": _cores(),
+        "backend": jax.default_backend(),
+        "devices": [str(d) for d in jax.devices()],
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    }
+
+
+@functools.cache
 def _git_commit() -> str | None:
     """The checkout's commit, '+' if it has uncommitted changes to tracked files (None outside a
-    git checkout): which code made a result."""
+    git checkout): which code made a result. Read once per process, when a sweep starts, so
+    that a commit made while a sweep runs is not credited with its results."""
     import subprocess
 
     here = Path(__file__).resolve().parent
@@ -648,6 +688,7 @@ def run_sweep(cases, out: Path, *, config_path=None, study: str | None = None) -
     ``jaxwalk report`` can rebuild the study's files; the study's files are written at the end.
     """
     io.out_folder(out, create=False)
+    _git_commit()  # the code this process runs, before anything can change the checkout
     # Every case is checked (against its robot, and its starts against the free memory) before
     # the first compiles, or anything is written: a bad last case must not cost the first one's
     # search.
