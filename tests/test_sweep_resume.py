@@ -1,10 +1,12 @@
-"""A sweep killed mid-way resumes: finished cases are kept as they are, the rest is completed.
+"""A sweep killed mid-way resumes: finished cases are kept as they are, the rest is completed;
+and the same case and seed give bit-identical files in another process.
 
-Runs the real CLI in a child process on a tiny 2-case sweep (two seeds of one gait): kill -9
-once the first case's run.json is written and the second case's solve has compiled, then rerun
-to completion (a fresh persistent compilation cache in the test's folder: the second case, which
-differs in its seed only, and the rerun reuse the first case's programs). Slow (minutes: two jax
-start-ups and one compile); in the default suite.
+Runs the real CLI in a child process on a tiny 3-case sweep (seeds 0, 1 and 0 again of one
+gait): kill -9 once the first case's run.json is written and the second case's solve has
+compiled, then rerun to completion (a fresh persistent compilation cache in the test's folder:
+the later cases, which differ in their seed or name only, and the rerun reuse the first case's
+programs). The third case, made by the rerun, repeats the first, made by the killed process.
+Slow (minutes: two jax start-ups and one compile); in the default suite.
 """
 
 import os
@@ -29,11 +31,19 @@ init = "arc"
 max_evals = 3
 cost_samples = 200
 
-[grid]
-name = "seed{seed}"
-seed = [0, 1]
+[[case]]
+name = "seed0"
+seed = 0
+
+[[case]]
+name = "seed1"
+seed = 1
+
+[[case]]
+name = "again"
+seed = 0
 """
-CASES = ["seed0", "seed1"]  # the same problem: its program compiles once (persistent cache)
+CASES = ["seed0", "seed1", "again"]  # one problem: its program compiles once (persistent cache)
 TIMEOUT = 600.0  # s, per run; generous: the machine may be busy
 
 
@@ -88,3 +98,12 @@ def test_killed_sweep_resumes(tmp_path):
         assert (out / name / "run.json").stat().st_mtime_ns == mtime, f"{name} was rewritten"
         said = [line for line in rerun.stdout.splitlines() if line.startswith(f"case {name}:")]
         assert said and said[0].endswith("skipped"), rerun.stdout
+    assert "again" not in before  # made by the rerun, from the same case and seed as seed0
+    for name in ("solutions.npz", "best.npz"):
+        made, remade = io.read_npz(out / "seed0" / name), io.read_npz(out / "again" / name)
+        assert made.keys() == remade.keys()
+        for key in made:
+            assert made[key].tobytes() == remade[key].tobytes(), f"{name}: {key} differs"
+    first, again = (io.read_json(out / n / "run.json")["summary"] for n in ("seed0", "again"))
+    assert first.pop("versions")["machine"] == again.pop("versions")["machine"]
+    assert first == again
