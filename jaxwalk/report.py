@@ -404,6 +404,21 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[Any]], align: str = ""
     return lines + [""]
 
 
+EQUALITY_GROUPS = (
+    "swing_position",
+    "swing_orientation",
+    "swing_velocity",
+    "swing_angular_velocity",
+)
+"""The constraint groups that are equalities (problem.EQ_GROUPS; the report does not import jax)."""
+
+
+def _holds(violation: Any, tol: float) -> str:
+    if not isinstance(violation, (int, float)):
+        return "-"
+    return "yes" if violation <= tol else "**no**"
+
+
 def _rate(k: Any, n: Any) -> str:
     return f"{100.0 * k / n:.1f} %" if isinstance(n, (int, float)) and n else "-"
 
@@ -518,7 +533,7 @@ def summary_markdown(run: Mapping[str, Any], solutions: Mapping[str, np.ndarray]
             ("robot", robot_cell),
             ("gait", gait),
             ("best cost", best_cell),
-            ("cost of transport", _fmt(cot, "{:.4f} (E / (m g stride))")),
+            ("cost of transport", _fmt(cot, "{:.4f} (E / (m g stride), dimensionless)")),
             ("mean power", _fmt(power, "{:.1f} W (best cost / step time)")),
             (
                 "converged (certified local minima)",
@@ -560,30 +575,35 @@ def summary_markdown(run: Mapping[str, Any], solutions: Mapping[str, np.ndarray]
         )
 
     margins = _get(summary, "constraint_margins")
+    tol = _get(cfg, "solver.tol", 1e-3)
     if margins:
         lines += [
             "## Constraint margins of the best solution",
             "",
             (
-                "max violation: the largest violation (0 where the group holds); min margin: the"
-                " smallest distance to a bound (negative where violated)."
+                "max violation: the largest violation (0 where the group holds exactly); within"
+                f" tolerance: max violation <= {tol:g} in the group's unit (the certificate's"
+                " rule); min margin: the smallest distance to a bound of an inequality group"
+                " (negative where violated); an equality group has no margin."
             ),
             "",
         ]
         lines += _table(
-            ("group", "max violation", "min margin", "between via points", "unit"),
+            ("group", "max violation", "within tolerance", "min margin", "between via points",
+             "unit"),
             [
                 (
                     g,
                     _fmt(m.get("max_violation"), "{:.3g}"),
-                    _fmt(m.get("min_margin"), "{:.3g}"),
+                    _holds(m.get("max_violation"), tol),
+                    "equality" if g in EQUALITY_GROUPS else _fmt(m.get("min_margin"), "{:.3g}"),
                     _fmt(m.get("between_via_points"), "{:.3g}") or "-",
                     m.get("unit", ""),
                 )
                 for g, m in margins.items()
             ],
-            "lrrrl",
-        )
+            "lrlrrl",
+        )  # fmt: skip
         lines += [
             "'between via points': the largest violation on the dense grid of the exact cost "
             "(the constraints are enforced at the via points only, eq. 16).",
@@ -605,7 +625,10 @@ def summary_markdown(run: Mapping[str, Any], solutions: Mapping[str, np.ndarray]
                     "stance site offset from the origin",
                     _fmt(check.get("stance_site_max_offset_m"), "{:.1e} m"),
                 ),
-                ("stance site velocity", _fmt(check.get("stance_site_max_velocity"), "{:.1e}")),
+                (
+                    "stance site velocity, largest component",
+                    _fmt(check.get("stance_site_max_velocity"), "{:.1e} m/s or rad/s"),
+                ),
                 (
                     "cost from mj_inverse torques",
                     _fmt(check.get("cost_from_mj_inverse"), "{:.4f} J"),

@@ -185,7 +185,7 @@ def test_report_case_writes_every_figure_and_the_summary(tmp_path):
         rate = f"{100 * c['n_converged'] / c['n_starts']:.1f} %"
         assert f"| {s} | {c['n_starts']} | {c['n_converged']} | {rate} |" in text
     assert f"{best / 0.8:.1f} W" in text and "0.375 m/s" in text
-    assert "| zmp | 0.0002 | -0.0002 | - | m |" in text
+    assert "| zmp | 0.0002 | yes | -0.0002 | - | m |" in text
     assert "capture-point controller | 35.00 J/step" in text
     assert "| wall | 95.2 s |" in text and "| mujoco | 3.17.0 |" in text
 
@@ -201,7 +201,7 @@ def test_summary_skips_missing_optional_fields(tmp_path):
     text = (folder / "summary.md").read_text()
     assert "## Timing" not in text and "## Versions" not in text
     assert "## Convergence by initial guess" in text  # rebuilt from solutions.npz's init
-    assert "(E / (m g stride))" in text  # cost of transport computed from mass and stride
+    assert "(E / (m g stride), dimensionless)" in text  # from mass and stride
 
 
 def test_no_converged_start(tmp_path):
@@ -268,3 +268,9 @@ def test_same_gait_from_another_init_is_listed_beside(tmp_path):
     report.report_dir(tmp_path)
     text = (tmp_path / "a" / "summary.md").read_text()
     assert "| line (case b) | 60 | 7 | 11.7 % | 9.50 |" in text
+
+
+def test_equality_groups_match_the_problem():
+    from jaxwalk import problem
+
+    assert report.EQUALITY_GROUPS == problem.EQ_GROUPS
