@@ -17,7 +17,8 @@ import numpy as np
 
 from jaxwalk.io import InputError
 
-ASSETS = Path(__file__).resolve().parent.parent / "assets"
+REPO = Path(__file__).resolve().parent.parent
+ASSETS = REPO / "assets"
 SIDES = ("left", "right")
 
 
@@ -116,6 +117,8 @@ class Robot:
 
 def _resolve(name_or_path) -> Path:
     p = Path(name_or_path)
+    if not p.is_absolute() and not p.exists() and (REPO / p).exists():
+        p = REPO / p  # a path recorded relative to the repository (run.json), from anywhere
     if p.suffix == ".toml":
         return p
     if p.is_dir():

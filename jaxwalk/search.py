@@ -637,7 +637,7 @@ def run_case(
     }
     wall = time.perf_counter() - t_start
     run = {
-        "config": case.to_dict(),
+        "config": {**case.to_dict(), "robot": _robot_of(case, robot)},
         "robot": {
             "mjcf": _rel(robot.mjcf_path),
             "stance_site": robot.sole["left"].name,
@@ -675,10 +675,25 @@ def run_case(
 
 
 def _rel(p: Path) -> str:
+    """A path that resolves from anywhere on this machine: relative to the repository root
+    where it lies inside it (results.md; the loaders resolve it against the root), else
+    absolute."""
+    from jaxwalk.robot import REPO
+
+    p = Path(p).resolve()
     try:
-        return str(Path(p).resolve().relative_to(Path.cwd().resolve()))
+        return str(p.relative_to(REPO))
     except ValueError:
         return str(p)
+
+
+def _robot_of(case: CaseConfig, robot) -> str:
+    """config.robot as run.json records it: a name under assets/ stays a name, a path becomes
+    one that resolves from anywhere (`_rel`), whatever folder the sweep ran in."""
+    from jaxwalk.robot import ASSETS
+
+    named = (ASSETS / str(case.robot) / "robot.toml").resolve()
+    return case.robot if robot.spec_path.resolve() == named else _rel(robot.spec_path)
 
 
 def run_sweep(cases, out: Path, *, config_path=None, study: str | None = None) -> int:

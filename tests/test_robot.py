@@ -162,3 +162,25 @@ def test_a_robot_written_only_as_a_spec_loads_and_matches_mj_inverse(tmp_path, s
         tau_full[robot.leg_dofs] = out.tau[i]
         rhs = tau_full + np.vstack([jp, jr]).T @ np.asarray(out.wrench[i])
         np.testing.assert_allclose(rhs[rows], qfrc[rows], atol=1e-8 * np.abs(qfrc).max())
+
+
+def test_a_robot_outside_assets_is_recorded_so_that_it_resolves_from_anywhere(
+    tmp_path, monkeypatch
+):
+    import shutil
+
+    from jaxwalk.config import CaseConfig
+    from jaxwalk.robot import ASSETS, load_robot
+    from jaxwalk.search import _rel, _robot_of
+
+    shutil.copytree(ASSETS / "biped12", tmp_path / "mine")
+    spec = tmp_path / "mine" / "robot.toml"
+    robot = load_robot(spec)
+    recorded = _robot_of(CaseConfig(name="c", robot=str(spec)), robot)
+    assert recorded == str(spec.resolve()) and load_robot(recorded).name == robot.name
+    named = load_robot("biped12")
+    assert _robot_of(CaseConfig(name="c"), named) == "biped12"
+    # a path inside the repository is recorded relative to its root and resolves from any cwd
+    assert _rel(named.mjcf_path) == "assets/biped12/biped12.xml"
+    monkeypatch.chdir(tmp_path)
+    assert load_robot("assets/biped12/robot.toml").spec_path.resolve() == named.spec_path.resolve()
