@@ -1,8 +1,7 @@
 """The `jaxwalk` command: energy-optimal walking steps for biped robots (sweep, report, verify,
 simulate, baseline, bench, check).
 
-Process-wide settings live here and nowhere else (no import-time side effects in the package):
-XLA flags must be set before jax is imported, and the persistent compilation cache is turned on.
+Process-wide JAX settings (XLA flags, the persistent compilation cache) are `runtime.setup_jax`'s.
 Bad input (a file, a key, an option) is an `io.InputError`: one line naming it, status 2.
 """
 
@@ -14,25 +13,7 @@ import sys
 from pathlib import Path
 
 from jaxwalk.io import InputError, out_folder
-
-# XLA's new CPU fusion emitters blow up on the reverse pass of the unrolled Newton-Euler tree
-# (minutes to compile, ~50x slower to run); the classic emitters handle it well.
-XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
-
-
-def setup_jax(x64: bool = False) -> None:
-    """XLA flags, float64 switch and the persistent compilation cache. Call before using jax."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_use_fusion_emitters" not in flags:
-        os.environ["XLA_FLAGS"] = (flags + " " + XLA_FLAGS).strip()
-    import jax
-
-    cache = os.environ.get("JAXWALK_CACHE", str(Path.home() / ".cache" / "jaxwalk" / "xla"))
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    if x64:
-        jax.config.update("jax_enable_x64", True)
+from jaxwalk.runtime import setup_jax
 
 
 def cmd_check(args) -> int:

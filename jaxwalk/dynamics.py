@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxwalk import kinematics as kin
+from jaxwalk import runtime
 from jaxwalk import spatial as sp
 from jaxwalk.robot import Robot
 
@@ -127,6 +128,7 @@ def stance_dynamics(robot: Robot, q, qd, qdd, stance: str = "left") -> StanceDyn
     Returns:
       StanceDynamics with qpos, qvel, qacc, tau, wrench, zmp, com.
     """
+    runtime.check_flags()  # at trace time: every pipeline of jaxwalk comes through here
     qs = [kin.unstack(x) for x in jnp.broadcast_arrays(*map(jnp.asarray, (q, qd, qdd)))]
     bodies, motions = kin.walk_tree(robot, stance, *qs)
     tau, (force, moment) = joint_torques_and_wrench(robot, stance, bodies, motions, *qs)

@@ -1,10 +1,8 @@
 """Strict numerics for every test: float64 available, rank promotion an error."""
 
-import os
+from jaxwalk.runtime import set_xla_flags  # imports no jax
 
-# XLA's new CPU fusion emitters blow up on the reverse pass of the unrolled Newton-Euler tree
-# (minutes to compile, 50x slower to run); the CLI sets the same flag (jaxwalk/cli.py).
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+set_xla_flags()  # jaxwalk's XLA flags, kept beside any the user set (--xla_cpu_max_isa=AVX2)
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

@@ -1,5 +1,8 @@
 """Stance dynamics against MuJoCo's C library (mj_inverse, mj_jacSite, mj_kinematics)."""
 
+import os
+import warnings
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -117,3 +120,21 @@ def test_any_batch_shape_and_float32(biped):
     f32 = stance_dynamics_jit(biped, *(jnp.asarray(a, jnp.float32) for a in (q, qd, qdd)), "left")
     assert f32.tau.dtype == jnp.float32
     np.testing.assert_allclose(f32.tau, q64.tau, rtol=1e-3, atol=1e-2)
+
+
+def test_a_pipeline_traced_without_the_xla_flag_warns_once(monkeypatch):
+    from jaxwalk import runtime
+
+    monkeypatch.setattr(runtime, "_warned", False)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=AVX2")
+    with pytest.warns(RuntimeWarning, match="xla_cpu_use_fusion_emitters=false"):
+        runtime.check_flags()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        runtime.check_flags()  # once per process
+    monkeypatch.setattr(runtime, "_warned", False)
+    runtime.set_xla_flags()
+    assert "--xla_cpu_max_isa=AVX2 --xla_cpu_use_fusion_emitters=false" == os.environ["XLA_FLAGS"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        runtime.check_flags()

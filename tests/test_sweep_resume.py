@@ -56,7 +56,7 @@ def test_killed_sweep_resumes(tmp_path):
     toml.write_text(SWEEP)
     env = {
         **os.environ,
-        "XLA_FLAGS": "--xla_cpu_use_fusion_emitters=false",
+        "XLA_FLAGS": os.environ["XLA_FLAGS"],  # conftest's: jaxwalk's flags and the user's
         "JAXWALK_CACHE": str(tmp_path / "xla_cache"),
         "PYTHONUNBUFFERED": "1",  # the log shows each stage as it happens
     }
