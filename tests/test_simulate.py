@@ -140,6 +140,15 @@ def test_simulate_cli_missing_files(tmp_path):
     assert p.returncode == 2 and "no such case folder" in p.stderr
 
 
-def test_balance_off_still_runs(biped, reference):
-    r = simulate(biped, reference, SimSettings(steps=1, gains=Gains(balance=False)))
-    assert r.steps_completed == 1
+def test_balance_off_ignores_the_balance_gains(biped, reference):
+    """With the balancer (eq. 20) off its gains change nothing, sample for sample; with it on,
+    the same change of gains changes the commanded COM (the balancer acts)."""
+
+    def walk(**gains):
+        return simulate(biped, reference, SimSettings(steps=1, gains=Gains(**gains))).arrays
+
+    strong = dict(k_p=4.0, k_c=8.0)
+    a, b = walk(balance=False), walk(balance=False, **strong)
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    on, on_strong = walk(), walk(**strong)
+    assert np.abs(on["com_cmd"] - on_strong["com_cmd"]).max() > 1e-5

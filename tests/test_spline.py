@@ -105,3 +105,21 @@ def test_periodic_parameterisation_mirrors_the_state(n):
 def test_too_few_control_points_rejected():
     with pytest.raises(ValueError, match="n_ctrl"):
         spline.n_free(5)
+
+
+@pytest.mark.parametrize("n", [6, 12, 17])
+def test_basis_matches_scipy_bspline(n):
+    """The uniform cubic B-spline against an independent implementation (scipy's de Boor): knots
+    spaced tf / (n - 3), three of them before t = 0 and after t_f, so [0, t_f] is the base
+    interval; positions and both derivatives."""
+    from scipy.interpolate import BSpline
+
+    tf = 0.8
+    knots = (np.arange(n + 4) - 3) * tf / (n - 3)
+    ctrl = np.random.default_rng(n).normal(size=n)
+    t = np.linspace(0.0, tf, 257)
+    b = spline.basis(n, t, tf)
+    ref = BSpline(knots, ctrl, 3)
+    for d in range(3):
+        want = ref.derivative(d)(t) if d else ref(t)
+        np.testing.assert_allclose(ctrl @ b[d], want, rtol=1e-10, atol=1e-10 * (n / tf) ** d)
