@@ -288,10 +288,12 @@ def cmd_simulate(args) -> int:
     if cases is None:
         return 2
     root_out = Path(args.out) if args.out else None
+    if args.start is not None and len(cases) > 1:
+        raise InputError(f"--start: {args.case_dir} is a sweep folder; give one case folder")
     rc = 0
     for case_dir in cases:
-        if root_out is None:
-            out = case_dir
+        if root_out is None:  # another start than the best gets a folder of its own
+            out = case_dir if args.start is None else case_dir / f"start_{args.start}"
         else:
             out = root_out / case_dir.name if len(cases) > 1 else root_out
         rc = max(rc, _simulate_case(args, case_dir, out))
@@ -309,7 +311,13 @@ def _simulate_case(args, case_dir: Path, out: Path) -> int:
         return 2
     plan, run, robot = opened
     cfg = run["config"]
-    print(f"simulate {case_dir}: {args.steps} steps, nominal + {args.trials} perturbed trials")
+    if args.start is not None:
+        plan = _start_plan(case_dir, run, args.start)
+    which = "best step" if args.start is None else f"start {args.start}"
+    print(
+        f"simulate {case_dir} ({which}, {float(plan['cost']):.3f} J planned): {args.steps} "
+        f"steps, nominal + {args.trials} perturbed trials"
+    )
     t0 = time.perf_counter()
     res, nominal = _walk(args, robot, plan, cfg["stride"], cfg["width"])
     out_folder(out)
@@ -319,6 +327,7 @@ def _simulate_case(args, case_dir: Path, out: Path) -> int:
         res["filmstrip_error"] = error
     res = {
         "case": case_dir.name,
+        "start": args.start if args.start is not None else run["summary"].get("best_index"),
         "stride": cfg["stride"],
         "width": cfg["width"],
         "step_time": cfg["step_time"],
@@ -331,6 +340,30 @@ def _simulate_case(args, case_dir: Path, out: Path) -> int:
         print(path)
     print(f"wrote {out / 'sim.json'} in {res['wall_s_total']:.1f} s")
     return 0 if not res["fell"] else 1
+
+
+def _start_plan(case_dir: Path, run: dict, start: int) -> dict:
+    """best.npz's arrays for start `start` of solutions.npz, from its control points."""
+    from jaxwalk import io
+
+    sol = io.read_npz(case_dir / "solutions.npz", ("ctrl", "converged", "cost"))
+    n = len(sol["cost"])
+    if not 0 <= start < n:
+        raise InputError(f"--start must be in 0 .. {n - 1} (the starts of {case_dir}), got {start}")
+    if not sol["converged"][start]:
+        print(
+            f"jaxwalk simulate: {case_dir}: warning: start {start} is not a certified minimum",
+            file=sys.stderr,
+        )
+    setup_jax(x64=True)
+    import numpy as np
+
+    from jaxwalk.config import CaseConfig
+    from jaxwalk.search import best_trajectory, prepare
+
+    case = CaseConfig.from_dict(run["config"], source=str(case_dir / "run.json"))
+    plan = best_trajectory(prepare(case), sol["ctrl"][start])
+    return {k: np.asarray(v) for k, v in plan.items()}
 
 
 def cmd_baseline(args) -> int:
@@ -468,6 +501,13 @@ def main(argv=None) -> int:
         cmd_simulate,
     )
     _sim_options(m, "a case folder written by jaxwalk sweep, or a sweep folder (every case)")
+    m.add_argument(
+        "--start",
+        type=int,
+        default=None,
+        help="walk this start of solutions.npz instead of the best one (another certified "
+        "minimum, say); written into CASE_DIR/start_N/ unless --out is given",
+    )
     bl = _command(
         sub,
         "baseline",

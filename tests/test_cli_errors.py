@@ -280,3 +280,22 @@ def test_read_json_and_npz_name_the_file(tmp_path):
     np.save(tmp_path / "c.npy", np.zeros(3))
     with pytest.raises(io.InputError, match=r"c.npy: a single .npy array"):
         io.read_npz(tmp_path / "c.npy")
+
+
+def test_simulate_start_out_of_range_is_refused(capsys, case):
+    line = run(capsys, "simulate", case, "--start", "5", "--trials", "0")
+    assert "--start must be in 0 .. 0" in line and not (case / "start_5").exists()
+
+
+def test_simulate_another_start_walks_its_own_control_points(case):
+    """--start N rebuilds the step from solutions.npz's control points (here the best's own, so
+    the planned cost must come back) and writes into a folder of its own."""
+    assert cli.main(["simulate", str(case), "--start", "0", "--steps", "1", "--trials", "0"]) in (
+        0,
+        1,
+    )
+    doc = io.read_json(case / "start_0" / "sim.json")
+    best = io.read_npz(case / "best.npz")
+    assert doc["start"] == 0 and doc["steps_completed"] >= 0
+    assert doc["planned_cost"] == pytest.approx(float(best["cost"]), rel=1e-9)
+    assert not (case / "sim.json").exists()  # the best step's own results are left alone
