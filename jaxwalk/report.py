@@ -19,7 +19,9 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 from matplotlib.ticker import MaxNLocator
 
-from jaxwalk import io
+from jaxwalk import io, tables
+from jaxwalk.tables import fmt as _fmt
+from jaxwalk.tables import get as _get
 
 __all__ = [
     "FIGURES",
@@ -70,15 +72,6 @@ _REQUIRED = {
 
 class ReportError(io.InputError):
     """A case folder's files lack a field the report needs; the message names file and field."""
-
-
-def _get(d: Any, dotted: str, default: Any = None) -> Any:
-    """``d["a"]["b"]`` for ``"a.b"``, or ``default`` where any level is missing or null."""
-    for key in dotted.split("."):
-        if not isinstance(d, Mapping) or d.get(key) is None:
-            return default
-        d = d[key]
-    return d
 
 
 def _check_fields(case: Mapping[str, Any]) -> None:
@@ -383,25 +376,13 @@ def com_zmp_figure(
 # --- summary.md ---------------------------------------------------------------------------
 
 
-def _fmt(x: Any, template: str = "{:.4g}") -> str | None:
-    """``template.format(x)``, e.g. ``"{:.2f} J"``; None for a missing or non-finite number."""
-    if x is None or isinstance(x, bool) or not isinstance(x, (int, float, np.number)):
-        return None if x is None else str(x)
-    return template.format(x) if np.isfinite(x) else None
-
-
 def _join(*parts: str | None) -> str | None:
     return ", ".join(p for p in parts if p) or None
 
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[Any]], align: str = "") -> list[str]:
-    """Markdown table lines; rows whose last cell is None are left out."""
-    rule = ["---:" if a == "r" else "---" for a in (align or "l" * len(header))]
-    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(rule) + " |"]
-    for row in rows:
-        if row[-1] is not None:
-            lines.append("| " + " | ".join("-" if v is None else str(v) for v in row) + " |")
-    return lines + [""]
+    """A markdown table without the rows whose value (last cell) is missing."""
+    return tables.table(header, rows, align, drop_missing=True)
 
 
 EQUALITY_GROUPS = (

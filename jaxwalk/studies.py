@@ -35,7 +35,9 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch, Rectangle
 
 from jaxwalk import io
-from jaxwalk.report import _get  # one dotted-lookup rule for every report
+from jaxwalk.tables import fmt as _fmt
+from jaxwalk.tables import get as _get
+from jaxwalk.tables import table as _md_table
 
 __all__ = [
     "FIT_FORMULA",
@@ -169,19 +171,6 @@ def _gait_title(run: Mapping[str, Any] | None) -> str:
         _fmt(_get(cfg, "step_time"), "step {:.3g} s"),
     ]
     return ", ".join(p for p in parts if p)
-
-
-def _fmt(x: Any, template: str = "{:.4g}") -> str | None:
-    x = _num(x)
-    return None if x is None else template.format(x)
-
-
-def _md_table(header: Sequence[str], rows: Sequence[Sequence[Any]], align: str = "") -> list[str]:
-    rule = ["---:" if a == "r" else "---" for a in (align or "l" * len(header))]
-    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(rule) + " |"]
-    for row in rows:
-        lines.append("| " + " | ".join("-" if v is None else str(v) for v in row) + " |")
-    return lines + [""]
 
 
 # --- the Np study -------------------------------------------------------------------------
