@@ -254,7 +254,7 @@ def bench_peers(
     import dataclasses
 
     from jaxwalk import certify as C
-    from jaxwalk.search import assess
+    from jaxwalk import search
 
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
@@ -276,7 +276,7 @@ def bench_peers(
                 continue
             d = io.read_npz(path)
             x = jnp.asarray(d["x"])
-            cost = float(assess(problem, problem.ctrl(x))[0])
+            cost = float(search.assess(problem, problem.ctrl(x))[0])
             if bool(d["has_multipliers"]):
                 lam_eq, lam_in = d["lam_eq"], d["lam_in"]
             else:  # SLSQP without multipliers: certify_kkt_point looks for the best ones
@@ -314,7 +314,11 @@ def bench_peers(
     res = {
         "config": dataclasses.asdict(problem.case),
         "starts": starts,
-        "machine": _machine(),
+        "machine": {
+            **search._machine(),
+            "python": platform.python_version(),
+            "jax": jax.__version__,
+        },
         "solvers": rows,
     }
     if (folder / "jaxwalk_batch.json").is_file():
@@ -323,24 +327,6 @@ def bench_peers(
     io.write_text(folder.parent / "peers.md", _peers_markdown(res))
     print(_peers_markdown(res))
     return res
-
-
-def _machine() -> dict:
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {
-        "cpu": cpu,
-        "cores": len(os.sched_getaffinity(0)),
-        "python": platform.python_version(),
-        "jax": jax.__version__,
-        "backend": jax.default_backend(),
-    }
 
 
 def _peers_markdown(res: dict) -> str:

@@ -191,7 +191,7 @@ def _check_sim_options(args) -> None:
     if getattr(args, "z_c", None) is not None and not args.z_c > 0:
         raise InputError(f"--z-c must be a COM height > 0 m, got {args.z_c}")
     if args.out is not None:
-        out_folder(args.out)
+        out_folder(args.out, create=False)  # made once the case is read
 
 
 def _case_dirs(cmd: str, root: Path) -> list[Path] | None:

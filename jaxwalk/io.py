@@ -218,21 +218,20 @@ def read_npz(path: PathLike, keys: tuple[str, ...] = ()) -> dict[str, np.ndarray
     path = Path(path)
     try:
         z = np.load(path, allow_pickle=False)
-        if not isinstance(z, np.lib.npyio.NpzFile):  # a bare .npy: np.load gives one array
-            raise InputError(f"{path}: a single .npy array, not an .npz archive")
-        with z:
-            arrays = {k: z[k] for k in z.files}
+        if isinstance(z, np.lib.npyio.NpzFile):
+            with z:
+                arrays = {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise MissingInput(f"{path}: missing") from None
     except IsADirectoryError:
         raise InputError(f"{path}: is a folder, not an .npz file") from None
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-        if isinstance(e, InputError):
-            raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile):
         # np.load takes anything that is not a zip or .npy for a pickle, and says so: that is
         # never what a jaxwalk file holds, so say what it is.
         why = "empty" if path.stat().st_size == 0 else "not a readable .npz (truncated or corrupt)"
         raise InputError(f"{path}: {why}") from None
+    if not isinstance(z, np.lib.npyio.NpzFile):  # a bare .npy: np.load gives one array
+        raise InputError(f"{path}: a single .npy array, not an .npz archive")
     _require(path, keys, arrays)
     return arrays
 

@@ -110,7 +110,8 @@ def check_memory(problem: P.Problem, path=None) -> None:
 
 def _memory_available() -> int | None:
     """Free memory of the default device: the accelerator's own, or the host's MemAvailable."""
-    stats = jax.devices()[0].memory_stats() if jax.devices()[0].platform != "cpu" else None
+    device = jax.devices()[0]
+    stats = device.memory_stats() if device.platform != "cpu" else None
     if stats and "bytes_limit" in stats:
         return int(stats["bytes_limit"] - stats.get("bytes_in_use", 0))
     try:
