@@ -176,31 +176,86 @@ def peer_starts(config: str, starts: int):
     return problem, np.asarray(problem.x_of(ctrl))
 
 
-def run_peer(problem, x0, solver: str, folder: Path, max_time: float) -> None:
-    """Solve every start with an outside solver, one at a time; each result is written to
-    folder/<solver>_<i>.npz as it finishes, and a rerun skips the starts already there."""
+def _solve_peer(problem, x, solver: str, path: Path, max_time: float, hessian: str) -> None:
+    """One start by an outside solver, written to path (atomically) when it finishes."""
+    from jaxwalk import peers
+
+    if solver == "ipopt":
+        r = peers.ipopt(problem, x, max_time=max_time, hessian=hessian)
+    else:
+        r = peers.slsqp(problem, x, max_time=max_time)
+    print(f"  {path.stem}: {r.status}, {r.iterations} iterations, {r.time_s:.0f} s", flush=True)
+    io.write_npz(
+        path,
+        x=r.x,
+        lam_eq=r.lam_eq if r.lam_eq is not None else np.zeros(0),
+        lam_in=r.lam_in if r.lam_in is not None else np.zeros(0),
+        has_multipliers=r.lam_eq is not None,
+        iterations=r.iterations,
+        time_s=r.time_s,
+        status=r.status,
+        max_time=max_time,
+        hessian=hessian if solver == "ipopt" else "",
+    )
+
+
+_WORKER = {}
+
+
+def _worker_init(config: str, starts: int, hessian: bool) -> None:
+    """A peer worker process: JAX set up as the command line does, the problem built and its
+    functions compiled (from the persistent cache) once per process."""
+    from jaxwalk import peers
+    from jaxwalk.runtime import setup_jax
+
+    setup_jax(x64=True)
+    problem, x0 = peer_starts(config, starts)
+    peers.compile_functions(problem, x0[0], hessian=hessian)
+    _WORKER.update(problem=problem, x0=x0)
+
+
+def _worker_solve(i: int, solver: str, path: str, max_time: float, hessian: str) -> None:
+    _solve_peer(_WORKER["problem"], _WORKER["x0"][i], solver, Path(path), max_time, hessian)
+
+
+def run_peer(
+    problem, x0, solver: str, folder: Path, max_time: float, *,
+    hessian: str = "limited-memory", jobs: int = 1, config: str = "", starts: int = 0,
+) -> None:  # fmt: skip
+    """Solve every start with an outside solver; each result is written to
+    folder/<solver>_<i>.npz as it finishes, and a rerun skips the starts already there.
+
+    One start per process at a time, `jobs` processes at once (each start's CPU time is its own
+    process's); with jobs > 1 the workers rebuild the problem from `config` and `starts`."""
     from jaxwalk import peers
 
     folder.mkdir(parents=True, exist_ok=True)
-    run = {"ipopt": peers.ipopt, "slsqp": peers.slsqp}[solver]
-    peers.compile_functions(problem, x0[0])
-    for i, x in enumerate(x0):
-        path = folder / f"{solver}_{i}.npz"
-        if path.is_file():
-            continue
-        r = run(problem, x, max_time=max_time)
-        print(f"  {solver} start {i}: {r.status}, {r.iterations} iterations, {r.time_s:.0f} s")
-        io.write_npz(
-            path,
-            x=r.x,
-            lam_eq=r.lam_eq if r.lam_eq is not None else np.zeros(0),
-            lam_in=r.lam_in if r.lam_in is not None else np.zeros(0),
-            has_multipliers=r.lam_eq is not None,
-            iterations=r.iterations,
-            time_s=r.time_s,
-            status=r.status,
-            max_time=max_time,
-        )
+    todo = [i for i in range(len(x0)) if not (folder / f"{solver}_{i}.npz").is_file()]
+    if not todo:
+        return
+    exact = solver == "ipopt" and hessian == "exact"
+    if jobs == 1:
+        peers.compile_functions(problem, x0[0], hessian=exact)
+        for i in todo:
+            _solve_peer(problem, x0[i], solver, folder / f"{solver}_{i}.npz", max_time, hessian)
+        return
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    with cf.ProcessPoolExecutor(
+        max_workers=min(jobs, len(todo)),
+        mp_context=mp.get_context("spawn"),  # JAX's threads do not survive a fork
+        initializer=_worker_init,
+        initargs=(config, starts, exact),
+    ) as pool:
+        futures = [
+            pool.submit(
+                _worker_solve, i, solver, str(folder / f"{solver}_{i}.npz"), max_time, hessian
+            )
+            for i in todo
+        ]
+        for f in cf.as_completed(futures):
+            f.result()
 
 
 def _jaxwalk_starts(problem, x0, folder: Path) -> None:
@@ -243,6 +298,8 @@ def bench_peers(
     out: str = "results/bench/peers",
     solvers=("jaxwalk", "ipopt", "slsqp"),
     max_time: float = 1800.0,
+    ipopt_hessian: str = "limited-memory",
+    jobs: int = 1,
 ) -> dict:
     """The same starts of the sweep file's first case, the same NLP, the same certificate, for
     jaxwalk's batched solver and each peer: results/bench/peers.json and peers.md.
@@ -265,7 +322,10 @@ def bench_peers(
             if not (done and (folder / "jaxwalk_batch.json").is_file()):
                 _jaxwalk_starts(problem, x0, folder)
         else:
-            run_peer(problem, x0, s, folder, max_time)
+            run_peer(
+                problem, x0, s, folder, max_time,
+                hessian=ipopt_hessian, jobs=jobs, config=config, starts=starts,
+            )  # fmt: skip
     rows = {}
     c = problem.case.solver
     for s in solvers:
@@ -301,6 +361,7 @@ def bench_peers(
                     "cpu_s": float(d["time_s"]),
                     "status": str(d["status"]),
                     "capped_at_s": float(d["max_time"]) or None,
+                    **({"hessian": str(d["hessian"])} if s == "ipopt" and "hessian" in d else {}),
                 }
             )
         n_cert = sum(p["certified"] for p in per)
@@ -329,6 +390,11 @@ def bench_peers(
     return res
 
 
+def _capped(p: dict) -> bool:
+    """A peer's start stopped by its CPU cap, not by its own convergence test."""
+    return bool(p["capped_at_s"]) and p["cpu_s"] >= p["capped_at_s"]
+
+
 def _peers_markdown(res: dict) -> str:
     names = list(res["solvers"])
     lines = [
@@ -338,6 +404,24 @@ def _peers_markdown(res: dict) -> str:
         "own units, scaled stationarity and complementarity) and CPU seconds per start, "
         f"measured on {res['machine']['cpu']}. Each (solver, start) is solved once and kept in "
         "`peers/`; a rerun solves only what is missing there (delete a file to redo it).",
+        "",
+    ]
+    for s in names:
+        per = res["solvers"][s]["starts"]
+        caps = sorted({p["capped_at_s"] for p in per if p["capped_at_s"]})
+        if s == "jaxwalk" or not per:
+            continue
+        how = {
+            "ipopt": "exact sparse Jacobians, "
+            + "/".join(sorted({p.get("hessian", "limited-memory") for p in per}))
+            + " Hessian, tol 1e-8",
+            "slsqp": "finite-difference derivatives",
+        }[s]
+        lines.append(
+            f"- {s}: {how}; CPU cap per start {'/'.join(f'{c:.0f}' for c in caps)} s; "
+            f"stopped on its own test on {sum(not _capped(p) for p in per)} of {len(per)}"
+        )
+    lines += [
         "",
         "| start | " + " | ".join(names) + " |",
         "|---|" + "---|" * len(names),
@@ -351,7 +435,7 @@ def _peers_markdown(res: dict) -> str:
                 cells.append("-")
                 continue
             mark = "certified" if p["certified"] else f"stat {p['stationarity']:.1e}"
-            cap = " (capped)" if p["capped_at_s"] and p["cpu_s"] >= p["capped_at_s"] else ""
+            cap = " (capped)" if _capped(p) else ""
             cells.append(f"{p['cost_J']:.2f} J, {mark}, {p['iterations']} it, "
                          f"{p['cpu_s']:.0f} s{cap}")  # fmt: skip
         lines.append(f"| {i} | " + " | ".join(cells) + " |")

@@ -55,7 +55,7 @@ def _positive(args, *names) -> None:
 
 
 def cmd_bench(args) -> int:
-    _positive(args, "starts", "via", "repeats", "pool")
+    _positive(args, "starts", "via", "repeats", "pool", "jobs")
     if args.max_time <= 0:
         raise InputError(f"--max-time must be > 0 s, got {args.max_time}")
     solvers = tuple(args.solvers.split(","))
@@ -93,6 +93,8 @@ def cmd_bench(args) -> int:
             out=out / "peers",
             solvers=solvers,
             max_time=args.max_time,
+            ipopt_hessian=args.ipopt_hessian,
+            jobs=args.jobs,
         )
         return 0
     from jaxwalk.search import bench_search
@@ -556,6 +558,15 @@ def main(argv=None) -> int:
     )
     b.add_argument(
         "--max-time", type=float, default=1800.0, help="peers: CPU seconds per start per peer"
+    )
+    b.add_argument(
+        "--ipopt-hessian",
+        choices=["limited-memory", "exact"],
+        default="limited-memory",
+        help="peers: IPOPT's Lagrangian Hessian (exact: compiles for minutes once)",
+    )
+    b.add_argument(
+        "--jobs", type=int, default=1, help="peers: starts solved at once, one process each"
     )
     b.add_argument(
         "--against",

@@ -4,8 +4,9 @@ The same scaled NLP as the batched solver (`problem.nlp`: the same surrogate cos
 inequalities), the same starts, and the same certificate (`certify.certify`) judge every solver.
 
 - **IPOPT** (Waechter and Biegler 2006) through casadi (`pip install -e '.[peers]'`): exact
-  first derivatives from JAX (`problem.nlp_jacobian`, float64), the Lagrangian Hessian by
-  IPOPT's limited-memory quasi-Newton approximation.
+  first derivatives from JAX (`problem.nlp_jacobian`, float64) with their sparsity declared,
+  and the Lagrangian Hessian by IPOPT's limited-memory quasi-Newton approximation, or exact
+  (`problem.nlp_hessian`, `hessian="exact"`).
 - **SLSQP** (Kraft 1988) through scipy, with finite-difference derivatives: the paper's method
   (SQP with numerical derivatives, section IV).
 
@@ -41,26 +42,85 @@ class PeerResult(NamedTuple):
 def _jitted(problem: P.Problem):
     fun = jax.jit(P.nlp(problem))
     jac = jax.jit(P.nlp_jacobian(problem))
-    return fun, jac
+    hess = jax.jit(P.nlp_hessian(problem))
+    return fun, jac, hess
 
 
-def compile_functions(problem: P.Problem, x0) -> float:
-    """Compile the float64 functions a peer calls (so that its timing is solving only); s."""
-    fun, jac = _jitted(problem)
+def compile_functions(problem: P.Problem, x0, hessian: bool = False) -> float:
+    """Compile the float64 functions a peer calls (so that its timing is solving only); s.
+
+    The exact Hessian (`hessian`) is a forward-over-reverse program through the dynamics: on
+    the paper's case it compiles for about 6 minutes and 20 GB once (then from the persistent
+    cache), so it is compiled only where IPOPT's exact-Hessian mode asks for it."""
+    fun, jac, hess = _jitted(problem)
     t = time.perf_counter()
     x = jnp.asarray(x0, jnp.float64)
-    jax.block_until_ready(fun(x))
+    _, ce, ci = jax.block_until_ready(fun(x))
     jax.block_until_ready(jac(x))
+    if hessian:
+        jax.block_until_ready(hess(x, 1.0, jnp.zeros_like(ce), jnp.zeros_like(ci)))
     return time.perf_counter() - t
+
+
+def structure(problem: P.Problem, x0, points: int = 3):
+    """The sparsity of the constraint Jacobian (m, n) and of the Lagrangian Hessian (n, n), bool.
+
+    Every row depends on its own via point's state only, and that state on the few x that the
+    B-spline's local support ties to it (`S`, exact zeros of the linear map x -> state). Which of
+    the 36 state components a row depends on is read per group and per row slot from the state
+    derivatives at `points` random points near x0, united over all of the group's via points,
+    so that a branch taken at one via point (a kink of the virtual floor, say) counts at all of
+    them. x_n and x_m meet in the Hessian only through a via point whose state both move.
+    Declared to IPOPT, the patterns keep MUMPS from factorising a dense 4000 x 100 block.
+    """
+    rng = np.random.default_rng(0)
+    x0 = np.asarray(x0, np.float64)
+    s_of_x = jax.jacfwd(lambda x: jnp.concatenate(P.via_states(problem, x), -1))(jnp.asarray(x0))
+    s_nz = np.abs(np.asarray(s_of_x)) > 0  # (K, 36, n)
+    sj = jax.jit(lambda x: P.state_jacobian(problem, x)[1][1])
+    dep = {}
+    for _ in range(points):
+        d_blocks = sj(jnp.asarray(x0 + 0.05 * rng.standard_normal(x0.shape)))
+        for g, d in d_blocks.items():  # d: (36, K_g, r)
+            nz = (np.abs(np.asarray(d)) > 0).any(1)  # (36, r)
+            dep[g] = dep.get(g, False) | nz
+    smp = P.group_samples(problem, len(problem.via_t))
+    rows = []
+    for kind in ("eq", "in"):
+        for g in P.EQ_GROUPS if kind == "eq" else P.IN_GROUPS:
+            # row (k, slot): the x that move any state component the slot depends on, at k
+            rows.append(np.einsum("kdn,dr->krn", s_nz, dep[g])[smp[g]].reshape(-1, s_nz.shape[-1]))
+    j_nz = np.concatenate(rows) > 0
+    moves = s_nz.any(1)  # (K, n): x_n moves via point k's state
+    h_nz = (moves[:, :, None] & moves[:, None, :]).any(0)
+    return j_nz, h_nz
+
+
+def _sparsity(nz: np.ndarray, upper: bool = False):
+    """casadi Sparsity of a boolean pattern (its upper triangle where `upper`)."""
+    import casadi as ca
+
+    if upper:
+        nz = np.triu(nz)
+    r, c = np.nonzero(nz)
+    return ca.Sparsity.triplet(nz.shape[0], nz.shape[1], r.tolist(), c.tolist())
+
+
+def _nonzeros(sparsity, a: np.ndarray):
+    """casadi DM with the given sparsity holding a's entries there (column-major order)."""
+    import casadi as ca
+
+    r, c = sparsity.get_triplet()
+    return ca.DM(sparsity, a[np.asarray(r), np.asarray(c)])
 
 
 class _Cache:
     """Last point's values and Jacobian: the solvers ask for f, c, grad and Jacobian separately."""
 
     def __init__(self, problem: P.Problem):
-        self.fun, self.jac = _jitted(problem)
+        self.fun, self.jac, self.hess = _jitted(problem)
         self.xv = self.xj = None
-        self.n_fun = self.n_jac = 0
+        self.n_fun = self.n_jac = self.n_hess = 0
 
     def values(self, x):
         x = np.asarray(x, np.float64).ravel()
@@ -89,9 +149,19 @@ def ipopt(
     tol: float = 1e-8,
     max_iter: int = 20000,
     print_level: int = 0,
+    hessian: str = "limited-memory",
+    options: dict | None = None,
 ) -> PeerResult:
-    """IPOPT from x0 with exact Jacobians and a limited-memory Hessian, to its own convergence
-    (tol, IPOPT's default 1e-8) or until max_time s of CPU time."""
+    """IPOPT from x0 with exact sparse Jacobians and IPOPT's limited-memory quasi-Newton
+    Hessian (or, with hessian="exact", the exact Lagrangian Hessian), to its own convergence
+    (tol, IPOPT's default 1e-8) or until max_time s of CPU time; `options`: further IPOPT
+    options by name.
+
+    On the paper's case the exact Hessian is the slower choice: from start 0 it cycled at
+    barrier parameter 2e-2 and 40-44 J for 500 iterations, where the limited-memory Hessian
+    reached 10.9 J in as many."""
+    if hessian not in ("exact", "limited-memory"):
+        raise ValueError(f"hessian must be 'exact' or 'limited-memory', not {hessian!r}")
     try:
         import casadi as ca
     except ImportError as e:  # pragma: no cover - depends on the optional extra
@@ -102,6 +172,8 @@ def ipopt(
     n, m_eq, m_in = len(x0), len(ce0), len(ci0)
     m = m_eq + m_in
     dense = ca.Sparsity.dense
+    j_nz, h_nz = structure(problem, x0)
+    j_sp, h_sp = _sparsity(j_nz), _sparsity(h_nz, upper=True)
 
     class Jac(ca.Callback):
         def __init__(self, name, opts):
@@ -118,11 +190,14 @@ def ipopt(
             return [dense(n, 1), dense(1, 1), dense(m, 1)][i]
 
         def get_sparsity_out(self, i):
-            return [dense(1, n), dense(m, n)][i]
+            return [dense(1, n), j_sp][i]
 
         def eval(self, arg):
             g, je, ji = cache.derivatives(np.asarray(arg[0]))
-            return [g.reshape(1, n), np.concatenate([je, ji], 0)]
+            j = np.concatenate([je, ji], 0)
+            if np.any(j[~j_nz]):  # never drop a derivative silently
+                raise RuntimeError("a Jacobian entry outside the sparsity found by `structure`")
+            return [g.reshape(1, n), _nonzeros(j_sp, j)]
 
     class FG(ca.Callback):
         def __init__(self, name, opts):
@@ -148,22 +223,59 @@ def ipopt(
         def has_jacobian(self):
             return True
 
+        def has_jac_sparsity(self, oind, iind):
+            return True
+
+        def get_jac_sparsity(self, oind, iind, symmetric):
+            return [ca.Sparsity.dense(1, n), j_sp][oind]
+
         def get_jacobian(self, name, inames, onames, opts):
             self.jac_cb = Jac(name, opts)
             return self.jac_cb
+
+    class Hess(ca.Callback):
+        """IPOPT's nlp_hess_l: (x, p, sigma, lam_g) -> upper triangle of the Lagrangian
+        Hessian. casadi's lam_g is jaxwalk's sign convention (L = sigma f + lam_g.g)."""
+
+        def __init__(self, name, opts):
+            ca.Callback.__init__(self)
+            self.construct(name, opts)
+
+        def get_n_in(self):
+            return 4
+
+        def get_n_out(self):
+            return 1
+
+        def get_sparsity_in(self, i):
+            return [dense(n, 1), ca.Sparsity(0, 1), dense(1, 1), dense(m, 1)][i]
+
+        def get_sparsity_out(self, i):
+            return h_sp
+
+        def eval(self, arg):
+            lam = np.asarray(arg[3]).ravel()
+            x = jnp.asarray(np.asarray(arg[0], np.float64).ravel())
+            h = np.asarray(cache.hess(x, float(arg[2]), lam[:m_eq], lam[m_eq:]))
+            cache.n_hess += 1
+            return [_nonzeros(h_sp, 0.5 * (h + h.T))]
 
     fg = FG("jaxwalk_nlp", {})
     xs = ca.MX.sym("x", n)
     out = fg(xs)
     opts = {
-        "ipopt.hessian_approximation": "limited-memory",
+        "ipopt.hessian_approximation": hessian,
         "ipopt.tol": tol,
         "ipopt.max_iter": max_iter,
         "ipopt.max_cpu_time": max_time,
         "ipopt.print_level": print_level,
         "print_time": False,
         "ipopt.sb": "yes",
+        **{f"ipopt.{k}": v for k, v in (options or {}).items()},
     }
+    if hessian == "exact":
+        hess_cb = Hess("jaxwalk_hess", {})
+        opts["hess_lag"] = hess_cb
     solver = ca.nlpsol("ipopt", "ipopt", {"x": xs, "f": out[0], "g": out[1]}, opts)
     lbg = np.r_[np.zeros(m_eq), np.full(m_in, -np.inf)]
     ubg = np.zeros(m)

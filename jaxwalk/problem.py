@@ -492,6 +492,40 @@ def nlp_jacobian(problem: Problem):
     return jac
 
 
+def nlp_hessian(problem: Problem):
+    """hess(x, sigma, lam_eq, lam_in) -> (n, n): the exact Hessian of the NLP's Lagrangian
+    sigma f + lam_eq.c_eq + lam_in.c_in, one start (for IPOPT's exact-Hessian mode).
+
+    Every row and every via-point power depends on its own via point's state only, and the
+    surrogate cost is a sum over via points, so the Lagrangian is a sum of functions of one
+    via point's state each: its state-space Hessian is block diagonal, 36 x 36 per via point.
+    One forward-over-reverse tangent per state component, set at all via points at once, gives
+    every block (36 Hessian-vector products instead of n = 12 (Np - 3)); the state is linear in
+    x, so the x Hessian is sum_k S_k^T H_k S_k with S_k the state map of via point k.
+    """
+    n = problem.n_free
+
+    def lagrangian(s, sigma, lam_eq, lam_in):
+        power, blocks = nlp_blocks(problem, s[..., :12], s[..., 12:24], s[..., 24:])
+        c_eq, c_in = flatten_rows(blocks)
+        return sigma * surrogate_cost(problem, power) + lam_eq @ c_eq + lam_in @ c_in
+
+    def state(x):
+        return jnp.concatenate(via_states(problem, x), -1)  # (K, 36)
+
+    def hess(x, sigma, lam_eq, lam_in):
+        s_of_x = jax.jacfwd(state)(jnp.zeros(n, x.dtype))  # (K, 36, n), constant: linear map
+        s = state(x)
+        grad = jax.grad(lagrangian)
+        eye = jnp.broadcast_to(jnp.eye(36, dtype=x.dtype)[:, None, :], (36,) + s.shape)
+        cols = jax.vmap(
+            lambda t: jax.jvp(lambda s: grad(s, sigma, lam_eq, lam_in), (s,), (t,))[1]
+        )(eye)  # (36 d, K, 36 e): H_k[e, d]
+        return jnp.einsum("kdn,dke,kem->nm", s_of_x, cols, s_of_x)
+
+    return hess
+
+
 class NLPLin(NamedTuple):
     """The linearisation of the scaled NLP at one point (`nlp_model`), in state space.
 
