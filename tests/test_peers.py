@@ -1,0 +1,78 @@
+"""The outside solvers' interface (`jaxwalk bench peers`): the derivatives and sparsity IPOPT is
+given. The second-order and whole-Jacobian checks compile for minutes: `pytest -m slow`."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxwalk import certify
+from jaxwalk import problem as P
+from jaxwalk.config import CaseConfig
+
+
+def _points(problem, n, seed=0):
+    from jaxwalk.guess import initial_guesses
+
+    ctrl, _ = initial_guesses(problem, jax.random.PRNGKey(seed), n, "arc", jnp.float64)
+    rng = np.random.default_rng(seed)
+    return np.asarray(problem.x_of(ctrl)) + 0.05 * rng.standard_normal((n, problem.n_free))
+
+
+def test_casadi_nonzeros_follow_the_pattern():
+    """_nonzeros puts every entry where the pattern says (casadi stores column-major)."""
+    ca = pytest.importorskip("casadi")
+    from jaxwalk import peers
+
+    rng = np.random.default_rng(0)
+    nz = rng.uniform(size=(7, 5)) > 0.5
+    a = rng.standard_normal((7, 5))
+    dm = peers._nonzeros(peers._sparsity(nz), a)
+    np.testing.assert_array_equal(np.asarray(ca.densify(dm)), np.where(nz, a, 0.0))
+    sym = a[:5] + a[:5].T
+    up = peers._nonzeros(peers._sparsity(np.ones((5, 5), bool), upper=True), sym)
+    np.testing.assert_array_equal(np.asarray(ca.densify(up)), np.triu(sym))
+
+
+@pytest.mark.slow
+def test_sparsity_covers_the_jacobian_and_hessian(paper):
+    """No nonzero of the exact Jacobian falls outside `structure`'s pattern at other points, and
+    the pattern is not dense."""
+    from jaxwalk import peers
+
+    x = _points(paper, 3, seed=4)
+    j_nz, h_nz = peers.structure(paper, x[0])
+    jac = certify.jacobian(paper)
+    for xi in x[1:]:
+        _, _, _, _, je, ji = jac(jnp.asarray(xi))
+        j = np.abs(np.concatenate([np.asarray(je), np.asarray(ji)]))
+        assert not j[~j_nz].any()
+    assert j_nz.mean() < 0.5
+    assert np.array_equal(h_nz, h_nz.T)
+
+
+@pytest.mark.slow
+def test_nlp_hessian_matches_finite_differences(biped):
+    """The exact Lagrangian Hessian against central differences of the exact gradient, float64
+    (a small case: the forward-over-reverse program compiles for minutes)."""
+    prob = P.make_problem(biped, CaseConfig(name="t", n_ctrl=8, n_via=12))
+    x = _points(prob, 1, seed=5)[0]
+    jac = jax.jit(P.nlp_jacobian(prob))
+    _, c_eq, c_in, *_ = jac(jnp.asarray(x))
+    rng = np.random.default_rng(1)
+    lam_eq = rng.standard_normal(c_eq.shape)
+    lam_in = rng.uniform(0, 1, c_in.shape) * (rng.uniform(size=c_in.shape) > 0.8)
+    sigma = 0.7
+    h = np.asarray(jax.jit(P.nlp_hessian(prob))(jnp.asarray(x), sigma, lam_eq, lam_in))
+
+    def grad_l(x):
+        _, _, _, g, je, ji = jac(jnp.asarray(x))
+        return np.asarray(sigma * g + lam_eq @ je + lam_in @ ji)
+
+    eps = 1e-5
+    fd = np.stack(
+        [(grad_l(x + eps * e) - grad_l(x - eps * e)) / (2 * eps) for e in np.eye(len(x))], 1
+    )
+    scale = np.abs(fd).max()
+    np.testing.assert_allclose(h, h.T, atol=1e-9 * scale)
+    np.testing.assert_allclose(h, fd, atol=1e-4 * scale)
