@@ -408,9 +408,9 @@ def _peers_markdown(res: dict) -> str:
     ]
     for s in names:
         per = res["solvers"][s]["starts"]
-        caps = sorted({p["capped_at_s"] for p in per if p["capped_at_s"]})
         if s == "jaxwalk" or not per:
             continue
+        caps = sorted({p["capped_at_s"] for p in per if p["capped_at_s"]})
         how = {
             "ipopt": "exact sparse Jacobians, "
             + "/".join(sorted({p.get("hessian", "limited-memory") for p in per}))

@@ -120,7 +120,7 @@ class _Cache:
     def __init__(self, problem: P.Problem):
         self.fun, self.jac, self.hess = _jitted(problem)
         self.xv = self.xj = None
-        self.n_fun = self.n_jac = self.n_hess = 0
+        self.n_fun = self.n_jac = 0
 
     def values(self, x):
         x = np.asarray(x, np.float64).ravel()
@@ -257,7 +257,6 @@ def ipopt(
             lam = np.asarray(arg[3]).ravel()
             x = jnp.asarray(np.asarray(arg[0], np.float64).ravel())
             h = np.asarray(cache.hess(x, float(arg[2]), lam[:m_eq], lam[m_eq:]))
-            cache.n_hess += 1
             return [_nonzeros(h_sp, 0.5 * (h + h.T))]
 
     fg = FG("jaxwalk_nlp", {})
