@@ -454,3 +454,138 @@ def _peers_markdown(res: dict) -> str:
         + " |"
     )
     return "\n".join(lines) + "\n"
+
+
+# --- jaxwalk bench stabiliser -----------------------------------------------------------------
+
+STABILISER_SEED = 2000
+"""Trial t of `bench stabiliser` draws its model errors from seed STABILISER_SEED + t: disjoint
+from the seeds of `jaxwalk simulate` and `baseline` (simulate.TRIAL_SEED + t), so that the
+numbers those commands report are not the ones the gains were chosen on."""
+
+
+def _stabiliser_walk(case_dir: str, plan_name: str, gains: dict, seed: int | None, steps: int):
+    """One closed-loop walk (a worker's job): (steps completed, median J per executed step)."""
+    from jaxwalk import simulate as S
+
+    plan, run = S.load_plan(case_dir)
+    if plan_name == "baseline":
+        plan = io.read_npz(Path(case_dir) / "baseline_plan.npz", io.BEST_KEYS)
+    cfg = run["config"]
+    robot = load_robot(cfg.get("robot", "biped12"))
+    ref = S.Reference.from_plan(robot, plan, cfg["stride"], cfg["width"])
+    errors = S.ModelErrors() if seed is None else S.DEFAULT_ERRORS
+    res = S.simulate(
+        robot,
+        ref,
+        S.SimSettings(steps=steps, gains=S.Gains(**gains), errors=errors, seed=seed or 0),
+    )
+    cost = float(np.median(res.cost_per_step)) if res.cost_per_step else None
+    return res.steps_completed, cost
+
+
+def bench_stabiliser(
+    case_dir: str,
+    out: str,
+    *,
+    k_p=(0.5, 1.0, 2.0),
+    k_c=(1.5, 2.0, 3.0, 6.0),
+    trials: int = 10,
+    steps: int = 10,
+    jobs: int = 1,
+) -> dict:
+    """The ZMP stabiliser (simulate.Gains, paper eq. 20) over a grid of (k_p, k_c) with
+    k_c > k_p, and switched off, on the case's best step and on its capture-point baseline
+    (where `jaxwalk baseline` has written baseline_plan.npz): the nominal model and `trials`
+    perturbed ones (seeds STABILISER_SEED + t) per setting; writes out/stabiliser.json and .md.
+
+    The servo gains stay at their defaults. A setting's score is the fraction of walks (both
+    plans, nominal and trials) that complete every step."""
+    import concurrent.futures as cf
+    import dataclasses
+    import multiprocessing as mp
+
+    from jaxwalk import simulate as S
+
+    case = Path(case_dir)
+    S.load_plan(case)  # a missing or broken case fails before any walk
+    plans = ["optimum"] + (["baseline"] if (case / "baseline_plan.npz").is_file() else [])
+    base = dataclasses.asdict(S.Gains())
+    settings = [{**base, "balance": False}] + [
+        {**base, "k_p": float(p), "k_c": float(c)} for p in k_p for c in k_c if c > p
+    ]
+    seeds = [None] + [STABILISER_SEED + t for t in range(trials)]
+    jobs_list = [(s, p, seed) for s in range(len(settings)) for p in plans for seed in seeds]
+    t0 = time.perf_counter()
+    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+        walks = list(
+            pool.map(
+                _stabiliser_walk,
+                *zip(*[(str(case), p, settings[s], seed, steps) for s, p, seed in jobs_list]),
+            )
+        )
+    rows = []
+    for s, gains in enumerate(settings):
+        row = {"gains": gains, "plans": {}}
+        for p in plans:
+            mine = [w for (si, pi, _), w in zip(jobs_list, walks) if si == s and pi == p]
+            costs = [c for _, c in mine if c is not None]
+            row["plans"][p] = {
+                "steps_completed": [n for n, _ in mine],  # nominal first, then the trials
+                "walked_all": sum(n == steps for n, _ in mine),
+                "walks": len(mine),
+                "cost_per_step_median": float(np.median(costs)) if costs else None,
+            }
+        row["score"] = sum(v["walked_all"] for v in row["plans"].values()) / sum(
+            v["walks"] for v in row["plans"].values()
+        )
+        rows.append(row)
+    res = {
+        "case": str(case),
+        "plans": plans,
+        "steps": steps,
+        "trials": trials,
+        "trial_seeds": seeds[1:],
+        "trial_errors": dataclasses.asdict(S.DEFAULT_ERRORS),
+        "settings": rows,
+        "wall_s": time.perf_counter() - t0,
+        "jobs": jobs,
+    }
+    folder = Path(out)
+    io.write_json(folder / "stabiliser.json", res)
+    io.write_text(folder / "stabiliser.md", _stabiliser_markdown(res))
+    print(_stabiliser_markdown(res))
+    return res
+
+
+def _stabiliser_markdown(res: dict) -> str:
+    plans = res["plans"]
+    lines = [
+        f"# The ZMP stabiliser's gains on {res['case']}",
+        "",
+        f"{res['steps']} steps; the nominal model and {res['trials']} perturbed trials "
+        f"(seeds {res['trial_seeds'][0]}-{res['trial_seeds'][-1]}) per plan; servo gains "
+        f"{res['settings'][0]['gains']['servo_kp']:g} N m/rad, "
+        f"{res['settings'][0]['gains']['servo_kd']:g} N m s/rad. "
+        f"{res['wall_s']:.0f} s wall in {res['jobs']} processes.",
+        "",
+        "| k_p (1/s) | k_c (1/s) | "
+        + " | ".join(f"{p}: walked all steps | {p}: steps per walk | {p}: J/step" for p in plans)
+        + " |",
+        "|---|---|" + "---|---|---|" * len(plans),
+    ]
+    for row in res["settings"]:
+        g = row["gains"]
+        head = ["off", "off"] if not g["balance"] else [f"{g['k_p']:g}", f"{g['k_c']:g}"]
+        cells = []
+        for p in plans:
+            v = row["plans"][p]
+            c = v["cost_per_step_median"]
+            cells += [
+                f"{v['walked_all']}/{v['walks']}",
+                " ".join(str(n) for n in v["steps_completed"]),
+                "-" if c is None else f"{c:.1f}",
+            ]
+        lines.append("| " + " | ".join(head + cells) + " |")
+    lines.append("")
+    return "\n".join(lines)

@@ -54,6 +54,19 @@ def _positive(args, *names) -> None:
             raise InputError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
 
 
+def _floats(args, name: str) -> tuple[float, ...]:
+    """A comma-separated list option of gains >= 0."""
+    flag = "--" + name.replace("_", "-")
+    try:
+        values = tuple(float(v) for v in getattr(args, name).split(","))
+    except ValueError:
+        text = getattr(args, name)
+        raise InputError(f"{flag}: not a comma-separated list of numbers: {text!r}") from None
+    if not all(v >= 0 for v in values):
+        raise InputError(f"{flag}: gains must be >= 0, got {getattr(args, name)}")
+    return values
+
+
 def cmd_bench(args) -> int:
     _positive(args, "starts", "via", "repeats", "pool", "jobs")
     if args.max_time <= 0:
@@ -64,7 +77,17 @@ def cmd_bench(args) -> int:
         raise InputError(
             f"--solvers: unknown solver {unknown[0]!r} (choose from {', '.join(BENCH_SOLVERS)})"
         )
-    if args.what != "dynamics":
+    if args.what == "stabiliser":
+        if args.case is None:
+            raise InputError("stabiliser needs --case CASE_DIR (a case folder with best.npz)")
+        from jaxwalk.simulate import load_plan
+
+        load_plan(args.case)  # names the missing folder or file
+        _floats(args, "k_p")
+        _floats(args, "k_c")
+        if args.trials < 0:
+            raise InputError(f"--trials must be >= 0, got {args.trials}")
+    elif args.what != "dynamics":
         from jaxwalk.config import load_sweep
 
         load_sweep(args.config, starts=args.starts)  # a bad sweep file fails before any compile
@@ -82,6 +105,18 @@ def cmd_bench(args) -> int:
             via=args.via,
             repeats=args.repeats,
             out=out / "dynamics.json",
+        )
+        return 0
+    if args.what == "stabiliser":
+        from jaxwalk.bench import bench_stabiliser
+
+        bench_stabiliser(
+            args.case,
+            out,
+            k_p=_floats(args, "k_p"),
+            k_c=_floats(args, "k_c"),
+            trials=args.trials,
+            jobs=args.jobs,
         )
         return 0
     if args.what == "peers":
@@ -192,6 +227,10 @@ def _check_sim_options(args) -> None:
         raise InputError(f"--trials must be >= 0, got {args.trials}")
     if getattr(args, "z_c", None) is not None and not args.z_c > 0:
         raise InputError(f"--z-c must be a COM height > 0 m, got {args.z_c}")
+    for field in ("k_p", "k_c", "servo_kp", "servo_kd"):
+        if not getattr(args, field) >= 0:
+            flag = "--" + field.replace("_", "-")
+            raise InputError(f"{flag} must be a gain >= 0, got {getattr(args, field)}")
     if args.out is not None:
         out_folder(args.out, create=False)  # made once the case is read
 
@@ -244,6 +283,18 @@ def _sim_options(p, what: str) -> None:
     p.add_argument(
         "--no-balance", action="store_true", help="turn the ZMP balancer (paper eq. 20) off"
     )
+    # The stabiliser's gains (simulate.Gains): its defaults are tuned for biped12; another
+    # robot needs its own (results/bench/stabiliser.md shows how they were chosen).
+    from jaxwalk.simulate import Gains
+
+    g = Gains()
+    for flag, field, text in (
+        ("--k-p", "k_p", "ZMP gain k_p of eq. 20, 1/s"),
+        ("--k-c", "k_c", "COM gain k_c of eq. 20, 1/s (stable on a linear pendulum if k_c > k_p)"),
+        ("--servo-kp", "servo_kp", "joint position gain of the servos, N m/rad"),
+        ("--servo-kd", "servo_kd", "joint velocity gain of the servos, N m s/rad"),
+    ):
+        p.add_argument(flag, dest=field, type=float, default=getattr(g, field), help=text)
 
 
 def _walk(args, robot, plan, stride: float, width: float):
@@ -263,7 +314,13 @@ def _walk(args, robot, plan, stride: float, width: float):
         steps=args.steps,
         trials=args.trials,
         errors=errors,
-        gains=Gains(balance=not args.no_balance),
+        gains=Gains(
+            balance=not args.no_balance,
+            k_p=args.k_p,
+            k_c=args.k_c,
+            servo_kp=args.servo_kp,
+            servo_kd=args.servo_kd,
+        ),
     )
 
 
@@ -535,9 +592,11 @@ def main(argv=None) -> int:
     )
     b.add_argument(
         "what",
-        choices=["dynamics", "search", "peers"],
+        choices=["dynamics", "search", "peers", "stabiliser"],
         help="dynamics: batched inverse dynamics against MuJoCo C; search: the paper case's "
-        "first starts, per start; peers: the same starts by IPOPT and SLSQP",
+        "first starts, per start; peers: the same starts by IPOPT and SLSQP; stabiliser: "
+        "closed-loop walks of --case's best step and its baseline over a grid of the ZMP "
+        "stabiliser's gains",
     )
     b.add_argument("--out", default="out/bench", help="output folder")
     b.add_argument(
@@ -566,7 +625,20 @@ def main(argv=None) -> int:
         help="peers: IPOPT's Lagrangian Hessian (exact: compiles for minutes once)",
     )
     b.add_argument(
-        "--jobs", type=int, default=1, help="peers: starts solved at once, one process each"
+        "--jobs",
+        type=int,
+        default=1,
+        help="peers: starts solved at once, one process each; stabiliser: walks at once",
+    )
+    b.add_argument(
+        "--case", default=None, help="stabiliser: the case folder whose best step is walked"
+    )
+    b.add_argument("--k-p", default="0.5,1,2", help="stabiliser: ZMP gains k_p to try, 1/s")
+    b.add_argument(
+        "--k-c", default="1.5,2,3,6", help="stabiliser: COM gains k_c to try (those > k_p), 1/s"
+    )
+    b.add_argument(
+        "--trials", type=int, default=10, help="stabiliser: perturbed walks per setting and plan"
     )
     b.add_argument(
         "--against",

@@ -38,12 +38,22 @@ class PeerResult(NamedTuple):
     status: str
 
 
+class _Jitted(NamedTuple):
+    fun: object  # x -> (f, c_eq, c_in)
+    jac: object  # x -> (f, c_eq, c_in, grad f, J_eq, J_in)
+    hess: object  # (x, sigma, lam_eq, lam_in) -> Lagrangian Hessian
+    state_derivatives: object  # x -> {group: (36, K_g, rows) d row / d via-point state}
+
+
 @functools.cache
-def _jitted(problem: P.Problem):
-    fun = jax.jit(P.nlp(problem))
-    jac = jax.jit(P.nlp_jacobian(problem))
-    hess = jax.jit(P.nlp_hessian(problem))
-    return fun, jac, hess
+def _jitted(problem: P.Problem) -> _Jitted:
+    """The float64 functions every peer calls, jitted once per problem (compiled on first use)."""
+    return _Jitted(
+        fun=jax.jit(P.nlp(problem)),
+        jac=jax.jit(P.nlp_jacobian(problem)),
+        hess=jax.jit(P.nlp_hessian(problem)),
+        state_derivatives=jax.jit(lambda x: P.state_jacobian(problem, x)[1][1]),
+    )
 
 
 def compile_functions(problem: P.Problem, x0, hessian: bool = False) -> float:
@@ -52,7 +62,7 @@ def compile_functions(problem: P.Problem, x0, hessian: bool = False) -> float:
     The exact Hessian (`hessian`) is a forward-over-reverse program through the dynamics: on
     the paper's case it compiles for about 6 minutes and 20 GB once (then from the persistent
     cache), so it is compiled only where IPOPT's exact-Hessian mode asks for it."""
-    fun, jac, hess = _jitted(problem)
+    fun, jac, hess, _ = _jitted(problem)
     t = time.perf_counter()
     x = jnp.asarray(x0, jnp.float64)
     _, ce, ci = jax.block_until_ready(fun(x))
@@ -77,7 +87,7 @@ def structure(problem: P.Problem, x0, points: int = 3):
     x0 = np.asarray(x0, np.float64)
     s_of_x = jax.jacfwd(lambda x: jnp.concatenate(P.via_states(problem, x), -1))(jnp.asarray(x0))
     s_nz = np.abs(np.asarray(s_of_x)) > 0  # (K, 36, n)
-    sj = jax.jit(lambda x: P.state_jacobian(problem, x)[1][1])
+    sj = _jitted(problem).state_derivatives
     dep = {}
     for _ in range(points):
         d_blocks = sj(jnp.asarray(x0 + 0.05 * rng.standard_normal(x0.shape)))
@@ -114,11 +124,41 @@ def _nonzeros(sparsity, a: np.ndarray):
     return ca.DM(sparsity, a[np.asarray(r), np.asarray(c)])
 
 
+@functools.cache
+def _callback_base():
+    """A casadi Callback given by its input and output sparsities and an eval function
+    (casadi is an optional extra, so the class is made on first use)."""
+    import casadi as ca
+
+    class Callback(ca.Callback):
+        def __init__(self, name, sparsity_in, sparsity_out, fn, opts=None):
+            ca.Callback.__init__(self)
+            self._in, self._out, self._fn = sparsity_in, sparsity_out, fn
+            self.construct(name, opts or {})
+
+        def get_n_in(self):
+            return len(self._in)
+
+        def get_n_out(self):
+            return len(self._out)
+
+        def get_sparsity_in(self, i):
+            return self._in[i]
+
+        def get_sparsity_out(self, i):
+            return self._out[i]
+
+        def eval(self, arg):
+            return self._fn(arg)
+
+    return Callback
+
+
 class _Cache:
     """Last point's values and Jacobian: the solvers ask for f, c, grad and Jacobian separately."""
 
     def __init__(self, problem: P.Problem):
-        self.fun, self.jac, self.hess = _jitted(problem)
+        self.fun, self.jac, self.hess, _ = _jitted(problem)
         self.xv = self.xj = None
         self.n_fun = self.n_jac = 0
 
@@ -175,50 +215,29 @@ def ipopt(
     j_nz, h_nz = structure(problem, x0)
     j_sp, h_sp = _sparsity(j_nz), _sparsity(h_nz, upper=True)
 
-    class Jac(ca.Callback):
-        def __init__(self, name, opts):
-            ca.Callback.__init__(self)
-            self.construct(name, opts)
+    base = _callback_base()
 
-        def get_n_in(self):
-            return 3  # x, nominal f, nominal g
+    def jacobian(arg):
+        g, je, ji = cache.derivatives(np.asarray(arg[0]))
+        j = np.concatenate([je, ji], 0)
+        if np.any(j[~j_nz]):  # never drop a derivative silently
+            raise RuntimeError("a Jacobian entry outside the sparsity found by `structure`")
+        return [g.reshape(1, n), _nonzeros(j_sp, j)]
 
-        def get_n_out(self):
-            return 2
+    def values(arg):
+        f, ce, ci = cache.values(np.asarray(arg[0]))
+        return [f, np.concatenate([ce, ci])]
 
-        def get_sparsity_in(self, i):
-            return [dense(n, 1), dense(1, 1), dense(m, 1)][i]
+    def hessian_upper(arg):
+        # IPOPT's nlp_hess_l: (x, p, sigma, lam_g) -> upper triangle of the Lagrangian
+        # Hessian; casadi's lam_g is jaxwalk's sign convention (L = sigma f + lam_g.g).
+        lam = np.asarray(arg[3]).ravel()
+        x = jnp.asarray(np.asarray(arg[0], np.float64).ravel())
+        h = np.asarray(cache.hess(x, float(arg[2]), lam[:m_eq], lam[m_eq:]))
+        return [_nonzeros(h_sp, 0.5 * (h + h.T))]
 
-        def get_sparsity_out(self, i):
-            return [dense(1, n), j_sp][i]
-
-        def eval(self, arg):
-            g, je, ji = cache.derivatives(np.asarray(arg[0]))
-            j = np.concatenate([je, ji], 0)
-            if np.any(j[~j_nz]):  # never drop a derivative silently
-                raise RuntimeError("a Jacobian entry outside the sparsity found by `structure`")
-            return [g.reshape(1, n), _nonzeros(j_sp, j)]
-
-    class FG(ca.Callback):
-        def __init__(self, name, opts):
-            ca.Callback.__init__(self)
-            self.construct(name, opts)
-
-        def get_n_in(self):
-            return 1
-
-        def get_n_out(self):
-            return 2
-
-        def get_sparsity_in(self, i):
-            return dense(n, 1)
-
-        def get_sparsity_out(self, i):
-            return [dense(1, 1), dense(m, 1)][i]
-
-        def eval(self, arg):
-            f, ce, ci = cache.values(np.asarray(arg[0]))
-            return [f, np.concatenate([ce, ci])]
+    class FG(base):
+        """(f, g) of x, with its Jacobian as a second callback (casadi asks for it by name)."""
 
         def has_jacobian(self):
             return True
@@ -227,39 +246,16 @@ def ipopt(
             return True
 
         def get_jac_sparsity(self, oind, iind, symmetric):
-            return [ca.Sparsity.dense(1, n), j_sp][oind]
+            return [dense(1, n), j_sp][oind]
 
         def get_jacobian(self, name, inames, onames, opts):
-            self.jac_cb = Jac(name, opts)
+            # inputs: x, nominal f, nominal g
+            self.jac_cb = base(
+                name, [dense(n, 1), dense(1, 1), dense(m, 1)], [dense(1, n), j_sp], jacobian, opts
+            )
             return self.jac_cb
 
-    class Hess(ca.Callback):
-        """IPOPT's nlp_hess_l: (x, p, sigma, lam_g) -> upper triangle of the Lagrangian
-        Hessian. casadi's lam_g is jaxwalk's sign convention (L = sigma f + lam_g.g)."""
-
-        def __init__(self, name, opts):
-            ca.Callback.__init__(self)
-            self.construct(name, opts)
-
-        def get_n_in(self):
-            return 4
-
-        def get_n_out(self):
-            return 1
-
-        def get_sparsity_in(self, i):
-            return [dense(n, 1), ca.Sparsity(0, 1), dense(1, 1), dense(m, 1)][i]
-
-        def get_sparsity_out(self, i):
-            return h_sp
-
-        def eval(self, arg):
-            lam = np.asarray(arg[3]).ravel()
-            x = jnp.asarray(np.asarray(arg[0], np.float64).ravel())
-            h = np.asarray(cache.hess(x, float(arg[2]), lam[:m_eq], lam[m_eq:]))
-            return [_nonzeros(h_sp, 0.5 * (h + h.T))]
-
-    fg = FG("jaxwalk_nlp", {})
+    fg = FG("jaxwalk_nlp", [dense(n, 1)], [dense(1, 1), dense(m, 1)], values)
     xs = ca.MX.sym("x", n)
     out = fg(xs)
     opts = {
@@ -273,7 +269,8 @@ def ipopt(
         **{f"ipopt.{k}": v for k, v in (options or {}).items()},
     }
     if hessian == "exact":
-        hess_cb = Hess("jaxwalk_hess", {})
+        hess_in = [dense(n, 1), ca.Sparsity(0, 1), dense(1, 1), dense(m, 1)]
+        hess_cb = base("jaxwalk_hess", hess_in, [h_sp], hessian_upper)
         opts["hess_lag"] = hess_cb
     solver = ca.nlpsol("ipopt", "ipopt", {"x": xs, "f": out[0], "g": out[1]}, opts)
     lbg = np.r_[np.zeros(m_eq), np.full(m_in, -np.inf)]

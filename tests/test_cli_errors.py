@@ -148,11 +148,31 @@ def test_an_empty_folder_or_a_file_is_not_a_case(capsys, tmp_path, command):
         (["--steps", "0"], "--steps must be >= 1, got 0"),
         (["--trials", "-1"], "--trials must be >= 0, got -1"),
         (["--z-c", "-0.5"], "--z-c must be a COM height > 0 m, got -0.5"),
+        (["--k-p", "-1"], "--k-p must be a gain >= 0, got -1.0"),
+        (["--servo-kd", "nan"], "--servo-kd must be a gain >= 0, got nan"),
     ],
 )
 def test_simulation_options_are_checked_first(capsys, case, options, message):
     command = "baseline" if "--z-c" in options else "simulate"
     assert message in run(capsys, command, case, *options)
+
+
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        ([], "stabiliser needs --case CASE_DIR"),
+        (["--case", "NOWHERE"], "NOWHERE: no such case folder"),
+        (["--case", "CASE", "--k-c", "2,x"], "--k-c: not a comma-separated list of numbers"),
+        (["--case", "CASE", "--k-p", "-1"], "--k-p: gains must be >= 0"),
+        (["--case", "CASE", "--trials", "-2"], "--trials must be >= 0, got -2"),
+    ],
+)
+def test_bench_stabiliser_options_are_checked_first(capsys, case, tmp_path, options, message):
+    options = [str(case) if o == "CASE" else str(tmp_path / o) if o == "NOWHERE" else o
+               for o in options]  # fmt: skip
+    out = tmp_path / "bench"
+    assert message in run(capsys, "bench", "stabiliser", *options, "--out", out)
+    assert not out.exists()
 
 
 @pytest.mark.parametrize("command", ["simulate", "baseline"])

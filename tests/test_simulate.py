@@ -12,6 +12,7 @@ import pytest
 from jaxwalk import io
 from jaxwalk.capture_point import lipm_step, swing_path
 from jaxwalk.simulate import (
+    DEFAULT_ERRORS,
     Gains,
     ModelErrors,
     Reference,
@@ -152,3 +153,32 @@ def test_balance_off_ignores_the_balance_gains(biped, reference):
     assert all(np.array_equal(a[k], b[k]) for k in a)
     on, on_strong = walk(), walk(**strong)
     assert np.abs(on["com_cmd"] - on_strong["com_cmd"]).max() > 1e-5
+
+
+def test_bench_stabiliser_walks_each_setting_as_simulate_does(biped, reference, tmp_path):
+    """Each setting's walks are those `simulate` gives with the same gains and seeds, and the
+    table holds every setting with k_c > k_p, plus the stabiliser off."""
+    from test_cli_errors import write_case  # tests/ is on sys.path (rootdir conftest)
+
+    from jaxwalk.bench import STABILISER_SEED, bench_stabiliser
+
+    case = write_case(tmp_path / "case")
+    res = bench_stabiliser(str(case), str(tmp_path), k_p=(1.0, 3.0), k_c=(2.0,), trials=1, steps=2)
+    assert [(r["gains"]["balance"], r["gains"]["k_p"]) for r in res["settings"]] == [
+        (False, Gains().k_p),
+        (True, 1.0),  # (3, 2) has k_c < k_p: left out
+    ]
+    assert res["plans"] == ["optimum"]  # no baseline_plan.npz in this folder
+    for row in res["settings"]:
+        g = Gains(**row["gains"])
+        want = [
+            simulate(biped, reference, SimSettings(steps=2, gains=g)).steps_completed,
+            simulate(
+                biped,
+                reference,
+                SimSettings(steps=2, gains=g, errors=DEFAULT_ERRORS, seed=STABILISER_SEED),
+            ).steps_completed,
+        ]
+        assert row["plans"]["optimum"]["steps_completed"] == want
+    assert (tmp_path / "stabiliser.json").is_file()
+    assert "| off | off |" in (tmp_path / "stabiliser.md").read_text()
