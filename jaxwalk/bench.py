@@ -507,8 +507,11 @@ def bench_stabiliser(
 
     from jaxwalk import simulate as S
 
+    from jaxwalk import search
+
     case = Path(case_dir)
     S.load_plan(case)  # a missing or broken case fails before any walk
+    versions = search._versions()  # read before the walks: the code that made the numbers
     plans = ["optimum"] + (["baseline"] if (case / "baseline_plan.npz").is_file() else [])
     base = dataclasses.asdict(S.Gains())
     settings = [{**base, "balance": False}] + [
@@ -550,6 +553,7 @@ def bench_stabiliser(
         "settings": rows,
         "wall_s": time.perf_counter() - t0,
         "jobs": jobs,
+        "versions": versions,
     }
     folder = Path(out)
     io.write_json(folder / "stabiliser.json", res)
