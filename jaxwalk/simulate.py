@@ -416,6 +416,106 @@ class SimResult:
     factors: dict
 
 
+def _measured_zmp(m, d, robot: Robot, sole_geoms, site, e: ModelErrors, rng, airborne):
+    """The ZMP (3,) from the contact forces on both soles, as the foot sensors see them (with
+    ``e``'s noise); ``airborne`` where the feet carry (almost) nothing: no feedback then."""
+    force = np.zeros(3)
+    moment = np.zeros(3)
+    for side in ("left", "right"):
+        f, mo = _foot_wrench(m, d, sole_geoms[side])
+        if (e.force_noise or e.torque_noise) and f[2] > 1.0:
+            sp = d.site_xpos[site[side]]
+            df = rng.normal(0.0, e.force_noise, 3)
+            dm = rng.normal(0.0, e.torque_noise, 3)
+            f = f + df
+            mo = mo + np.cross(sp, df) + dm
+        force += f
+        moment += mo
+    if force[2] > 1e-3 * robot.mass * G:
+        return np.array([-moment[1] / force[2], moment[0] / force[2], 0.0])
+    return airborne.copy()
+
+
+class _Clik:
+    """Closed-loop inverse kinematics on the nominal model (the controller's own model of the
+    robot, integrated from its own commands): stance sole held on its footprint, the swing
+    sole's pose and twist, the commanded COM and the pelvis orientation, least squares over the
+    free-flyer and leg dofs (locked joints stay put)."""
+
+    def __init__(self, robot: Robot, qpos0: np.ndarray, site: dict, gain: float):
+        self.robot, self.site, self.gain = robot, site, gain
+        self.model = robot.mj_model
+        self.data = mujoco.MjData(self.model)
+        self.data.qpos[:] = qpos0
+        self.cols = np.concatenate([np.arange(6), robot.leg_dofs])
+        nv = self.model.nv
+        self.jp, self.jr, self.jc = np.zeros((3, nv)), np.zeros((3, nv)), np.zeros((3, nv))
+
+    def shift(self, delta: np.ndarray) -> None:
+        """Move the model horizontally by ``delta`` (2,): a new footprint, nothing jumps."""
+        self.data.qpos[:2] += delta
+
+    def step(self, stance, swing, anchor, r, xc, xc_dot, dt):
+        """One tick: joint references (q_d, qd_d), leg order."""
+        m, kin, g = self.model, self.data, self.gain
+        jp, jr, jc, cols, body = self.jp, self.jr, self.jc, self.cols, self.robot.root_body
+        mujoco.mj_kinematics(m, kin)
+        mujoco.mj_comPos(m, kin)
+        rows, rhs = [], []
+        for side, pos_d, rot_d, vel_d in (
+            (stance, anchor, np.eye(3), np.zeros(6)),
+            (swing, r["swing_pos"], r["swing_rot"], r["swing_vel"]),
+        ):
+            sid = self.site[side]
+            mujoco.mj_jacSite(m, kin, jp, jr, sid)
+            rot = kin.site_xmat[sid].reshape(3, 3)
+            rows += [jp[:, cols].copy(), jr[:, cols].copy()]
+            rhs += [
+                vel_d[:3] + g * (pos_d - kin.site_xpos[sid]),
+                vel_d[3:] + g * _rot_err(rot_d, rot),
+            ]
+        mujoco.mj_jacSubtreeCom(m, kin, jc, body)
+        rows.append(jc[:, cols].copy())
+        rhs.append(xc_dot + g * (xc - kin.subtree_com[body]))
+        mujoco.mj_jacBody(m, kin, jp, jr, body)
+        rows.append(jr[:, cols].copy())
+        rhs.append(r["pelvis_omega"] + g * _rot_err(r["pelvis_rot"], kin.xmat[body].reshape(3, 3)))
+        jac = np.vstack(rows)
+        v = np.concatenate(rhs)
+        qdot = np.linalg.solve(jac.T @ jac + 1e-8 * np.eye(len(cols)), jac.T @ v)
+        full = np.zeros(m.nv)
+        full[cols] = qdot
+        mujoco.mj_integratePos(m, kin.qpos, full, dt)
+        return kin.qpos[self.robot.leg_qpos].copy(), qdot[6:]
+
+
+class _ElasticDrive:
+    """A motor on a spring per leg joint, B th'' = tau_m - K (th - q) - D (th' - qd), with the
+    servo tau_m = tau_ff + Kp (th_d - th) + Kd (qd_d - th') on the motor and the usual
+    spring-deflection feed-forward th_d = q_d + tau_ff / K; implicit Euler in the motor state
+    (the link state held), so a stiff spring and servo stay stable."""
+
+    def __init__(self, e: ModelErrors, g: Gains, inertia, theta, theta_dot, lo, hi):
+        self.e, self.g, self.inertia, self.lo, self.hi = e, g, inertia, lo, hi
+        self.theta, self.theta_dot = theta, theta_dot
+
+    def step(self, tau_ff, q_d, qd_d, q, qd, dt):
+        """(ctrl of the joint actuators, torque the link feels, motor torque) for this tick."""
+        e, g = self.e, self.g
+        kj, dj = e.joint_stiffness, e.joint_damping
+        th_d = q_d + tau_ff / kj
+        free = tau_ff + g.servo_kp * (th_d - self.theta) + g.servo_kd * qd_d
+        free = free - kj * (self.theta - q) + dj * qd
+        stiff = dt * (g.servo_kp + kj) + g.servo_kd + dj
+        self.theta_dot = (self.inertia * self.theta_dot + dt * free) / (self.inertia + dt * stiff)
+        self.theta = self.theta + dt * self.theta_dot
+        tau_m = tau_ff + g.servo_kp * (th_d - self.theta) + g.servo_kd * (qd_d - self.theta_dot)
+        tau_m = np.clip(tau_m, self.lo, self.hi)
+        ctrl = kj * (self.theta - q) + dj * self.theta_dot  # -dj * qd is joint damping
+        applied = kj * (self.theta - q) + dj * (self.theta_dot - qd)  # what the link feels
+        return ctrl, applied, tau_m
+
+
 def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()) -> SimResult:
     """Walk ``settings.steps`` steps of the plan ``ref`` in closed loop (module docstring)."""
     rng = np.random.default_rng(settings.seed)
@@ -424,42 +524,36 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
     dt = settings.timestep
     m.opt.timestep = dt
     d = mujoco.MjData(m)
-    nominal = robot.mj_model
-    kin = mujoco.MjData(nominal)  # the controller's model of the robot: nominal parameters
     legq, legv = robot.leg_qpos, robot.leg_dofs
-    cols = np.concatenate([np.arange(6), legv])  # free + leg dofs (locked joints stay put)
     act = _actuator_of_dof(robot, m)
     if (act < 0).any():
         from jaxwalk.robot import RobotError
 
         raise RobotError(f"{robot.mjcf_path}: every leg joint needs a motor actuator")
     lo, hi = robot.torque_limit[:, 0], robot.torque_limit[:, 1]
+    sole_geoms = {side: _geoms_of(m, robot.sole[side].body) for side in ("left", "right")}
+    site = {side: _site_of(robot, side) for side in ("left", "right")}
+
     elastic = e.joint_stiffness > 0
     armature = m.dof_armature[legv].copy()
     if elastic:
         m.dof_armature[legv] = 0.1 * armature  # the rotor sits on the motor side of the spring
-        motor_inertia = 0.9 * armature
         m.dof_damping[legv] = e.joint_damping
     else:
         m.dof_damping[legv] = g.servo_kd  # implicit in implicitfast: stiff gains stay stable
-    sole_geoms = {side: _geoms_of(m, robot.sole[side].body) for side in ("left", "right")}
-    site = {side: _site_of(robot, side) for side in ("left", "right")}
 
     # Start on the plan's own initial state.
     d.qpos[:] = ref.qpos[0]
     d.qvel[:] = ref.qvel[0]
-    kin.qpos[:] = ref.qpos[0]
     mujoco.mj_forward(m, d)
+    clik = _Clik(robot, ref.qpos[0], site, g.clik)
+    drive = None
+    if elastic:
+        theta = d.qpos[legq].copy() + ref.tau[0] / e.joint_stiffness
+        drive = _ElasticDrive(e, g, 0.9 * armature, theta, d.qvel[legv].copy(), lo, hi)
     z0 = d.xpos[robot.root_body, 2]
     x0 = d.xpos[robot.root_body, 0]
-    theta = d.qpos[legq].copy()
-    theta_dot = d.qvel[legv].copy()
-    if elastic:
-        theta = theta + ref.tau[0] / e.joint_stiffness
     xc = ref.com[0].copy()
-    pelvis_body = robot.root_body
-    jp, jr = np.zeros((3, nominal.nv)), np.zeros((3, nominal.nv))
-    jc = np.zeros((3, nominal.nv))
     push = np.array([*e.push, 0.0])
 
     n_ticks = int(round(settings.steps * ref.step_time / dt))
@@ -489,7 +583,7 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
             placement.append(float(np.linalg.norm(landed[:2] - expected[:2])))
             prev_zmp_end = ref.at(robot, k - 1, ref.step_time, anchor)["zmp"]
             delta = landed - expected
-            kin.qpos[:2] += delta[:2]
+            clik.shift(delta[:2])
             xc[:2] += delta[:2]
             prev_zmp_end = prev_zmp_end + delta
             anchor = landed
@@ -498,25 +592,7 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
         if prev_zmp_end is not None and s < g.zmp_blend:
             a = s / g.zmp_blend
             p_d = (1.0 - a) * prev_zmp_end + a * p_d
-
-        # Measured ZMP from the contact forces on both soles (what the foot sensors see).
-        force = np.zeros(3)
-        moment = np.zeros(3)
-        for side in ("left", "right"):
-            f, mo = _foot_wrench(m, d, sole_geoms[side])
-            if e.force_noise or e.torque_noise:
-                if f[2] > 1.0:
-                    sp = d.site_xpos[site[side]]
-                    df = rng.normal(0.0, e.force_noise, 3)
-                    dm = rng.normal(0.0, e.torque_noise, 3)
-                    f = f + df
-                    mo = mo + np.cross(sp, df) + dm
-            force += f
-            moment += mo
-        if force[2] > 1e-3 * robot.mass * G:
-            p = np.array([-moment[1] / force[2], moment[0] / force[2], 0.0])
-        else:
-            p = p_d.copy()  # airborne: nothing to feed back
+        p = _measured_zmp(m, d, robot, sole_geoms, site, e, rng, airborne=p_d)
         com = d.subtree_com[robot.root_body].copy()
 
         # Eq. 20 on the horizontal COM.
@@ -525,59 +601,13 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
             xc_dot[:2] += -g.k_p * (p_d[:2] - p[:2]) + g.k_c * (r["com"][:2] - com[:2])
         xc[:2] += dt * xc_dot[:2]
         xc[2] = r["com"][2]
-
-        # Closed-loop IK on the nominal model.
-        mujoco.mj_kinematics(nominal, kin)
-        mujoco.mj_comPos(nominal, kin)
-        rows, rhs = [], []
-        foot = anchor
-        for side, pos_d, rot_d, vel_d in (
-            (stance, foot, np.eye(3), np.zeros(6)),
-            (swing, r["swing_pos"], r["swing_rot"], r["swing_vel"]),
-        ):
-            sid = site[side]
-            mujoco.mj_jacSite(nominal, kin, jp, jr, sid)
-            rot = kin.site_xmat[sid].reshape(3, 3)
-            rows += [jp[:, cols].copy(), jr[:, cols].copy()]
-            rhs += [
-                vel_d[:3] + g.clik * (pos_d - kin.site_xpos[sid]),
-                vel_d[3:] + g.clik * _rot_err(rot_d, rot),
-            ]
-        mujoco.mj_jacSubtreeCom(nominal, kin, jc, robot.root_body)
-        rows.append(jc[:, cols].copy())
-        rhs.append(xc_dot + g.clik * (xc - kin.subtree_com[robot.root_body]))
-        mujoco.mj_jacBody(nominal, kin, jp, jr, pelvis_body)
-        rows.append(jr[:, cols].copy())
-        rhs.append(
-            r["pelvis_omega"]
-            + g.clik * _rot_err(r["pelvis_rot"], kin.xmat[pelvis_body].reshape(3, 3))
-        )
-        jac = np.vstack(rows)
-        v = np.concatenate(rhs)
-        qdot = np.linalg.solve(jac.T @ jac + 1e-8 * np.eye(len(cols)), jac.T @ v)
-        full = np.zeros(nominal.nv)
-        full[cols] = qdot
-        mujoco.mj_integratePos(nominal, kin.qpos, full, dt)
-        q_d, qd_d = kin.qpos[legq].copy(), qdot[6:]
+        q_d, qd_d = clik.step(stance, swing, anchor, r, xc, xc_dot, dt)
 
         # Joint servos with the planned torques as feed-forward.
         q, qd = d.qpos[legq], d.qvel[legv]
-        if elastic:
-            kj, dj = e.joint_stiffness, e.joint_damping
-            th_d = q_d + r["tau"] / kj
-            # Motor on the spring, B th'' = tau_m - K (th - q) - D (th' - qd), with the servo
-            # tau_m = tau_ff + Kp (th_d - th) + Kd (qd_d - th'): implicit Euler in the motor
-            # state (the link state held), so a stiff spring and servo stay stable.
-            free = r["tau"] + g.servo_kp * (th_d - theta) + g.servo_kd * qd_d
-            free = free - kj * (theta - q) + dj * qd
-            stiff = dt * (g.servo_kp + kj) + g.servo_kd + dj
-            theta_dot = (motor_inertia * theta_dot + dt * free) / (motor_inertia + dt * stiff)
-            theta = theta + dt * theta_dot
-            tau_m = r["tau"] + g.servo_kp * (th_d - theta) + g.servo_kd * (qd_d - theta_dot)
-            tau_m = np.clip(tau_m, lo, hi)
-            d.ctrl[act] = kj * (theta - q) + dj * theta_dot  # -dj * qd is joint damping
-            applied = kj * (theta - q) + dj * (theta_dot - qd)  # what the link feels this step
-            motor_work[k] += positive_work(tau_m[None], theta_dot[None], dt)
+        if drive is not None:
+            d.ctrl[act], applied, tau_m = drive.step(r["tau"], q_d, qd_d, q, qd, dt)
+            motor_work[k] += positive_work(tau_m[None], drive.theta_dot[None], dt)
         else:
             want = r["tau"] + g.servo_kp * (q_d - q) + g.servo_kd * (qd_d - qd)
             want = np.clip(want, lo, hi)
@@ -625,7 +655,7 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
         fell_time=fell_time,
         steps_completed=int(done),
         cost_per_step=[float(w) for w in work[:done]],
-        motor_cost_per_step=[float(w) for w in motor_work[:done]] if elastic else [],
+        motor_cost_per_step=[float(w) for w in motor_work[:done]] if drive is not None else [],
         arrays=arrays,
         zmp_rms=float(np.sqrt(np.mean(np.square(zmp_err)))) if zmp_err else float("nan"),
         zmp_max=float(np.max(zmp_err)) if zmp_err else float("nan"),
