@@ -460,11 +460,26 @@ def summary_markdown(run: Mapping[str, Any], solutions: Mapping[str, np.ndarray]
 
     Fields missing from run.json are left out.
     """
-    cfg, robot = run.get("config", {}), run.get("robot", {})
-    summary, timing = run.get("summary", {}), run.get("timing", {})
-    name = _get(cfg, "name", "case")
     cost = np.asarray(solutions["cost"], dtype=float)
     ok = np.asarray(solutions["converged"], dtype=bool) & np.isfinite(cost)
+    summary = run.get("summary", {})
+    lines = _overview_section(run, solutions, cost, ok)
+    lines += _cost_sections(summary, solutions, cost, ok)
+    lines += _margins_section(summary, run.get("config", {}))
+    lines += _verification_section(summary)
+    lines += _timing_section(run.get("timing", {}))
+    versions = _get(summary, "versions")
+    if versions:
+        lines += ["## Versions", ""] + _table(("package", "version"), list(versions.items()))
+
+    lines += ["## Figures", ""] + [f"![{f[:-4]}]({f})" for f in FIGURES] + [""]
+    return "\n".join(lines)
+
+
+def _overview_section(run, solutions, cost: np.ndarray, ok: np.ndarray) -> list[str]:
+    """The title and the table a person reads first."""
+    cfg, robot, summary = run.get("config", {}), run.get("robot", {}), run.get("summary", {})
+    name = _get(cfg, "name", "case")
     n_starts, n_conv = cost.size, int(ok.sum())
 
     stride, width, step_time = (_get(cfg, k) for k in ("stride", "width", "step_time"))
@@ -528,6 +543,12 @@ def summary_markdown(run: Mapping[str, Any], solutions: Mapping[str, np.ndarray]
         ],
     )
 
+    return lines
+
+
+def _cost_sections(summary, solutions, cost: np.ndarray, ok: np.ndarray) -> list[str]:
+    """Convergence by initial guess and the converged costs' quartiles."""
+    lines, n_conv = [], int(ok.sum())
     convergence = _convergence(summary, solutions, ok)
     if convergence:
         lines += ["## Convergence by initial guess", ""]
@@ -555,6 +576,12 @@ def summary_markdown(run: Mapping[str, Any], solutions: Mapping[str, np.ndarray]
             "rrrrrr",
         )
 
+    return lines
+
+
+def _margins_section(summary, cfg) -> list[str]:
+    """Each constraint group's violation and margin at the best solution."""
+    lines = []
     margins = _get(summary, "constraint_margins")
     tol = _get(cfg, "solver.tol", 1e-3)
     if margins:
@@ -591,6 +618,12 @@ def summary_markdown(run: Mapping[str, Any], solutions: Mapping[str, np.ndarray]
             "",
         ]
 
+    return lines
+
+
+def _verification_section(summary) -> list[str]:
+    """The MuJoCo C re-check of best.npz (`jaxwalk verify`), where it ran."""
+    lines = []
     check = _get(summary, "verification")
     if check:
         lines += ["## Re-check with MuJoCo C (mj_inverse, mj_jac) from best.npz alone", ""]
@@ -639,6 +672,12 @@ def summary_markdown(run: Mapping[str, Any], solutions: Mapping[str, np.ndarray]
                 "lrl",
             )
 
+    return lines
+
+
+def _timing_section(timing) -> list[str]:
+    """Wall, compile and solve time, iterations and evaluations."""
+    lines = []
     iterations = _get(timing, "iterations", {})
     timing_rows = [
         ("wall", _fmt(_get(timing, "wall_s"), "{:.1f} s")),
@@ -656,12 +695,7 @@ def summary_markdown(run: Mapping[str, Any], solutions: Mapping[str, np.ndarray]
     if any(v is not None for _, v in timing_rows):
         lines += ["## Timing", ""] + _table(("item", "value"), timing_rows)
 
-    versions = _get(summary, "versions")
-    if versions:
-        lines += ["## Versions", ""] + _table(("package", "version"), list(versions.items()))
-
-    lines += ["## Figures", ""] + [f"![{f[:-4]}]({f})" for f in FIGURES] + [""]
-    return "\n".join(lines)
+    return lines
 
 
 # --- entry points -------------------------------------------------------------------------
