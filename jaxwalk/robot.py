@@ -183,6 +183,42 @@ def load_robot(name_or_path="biped12") -> Robot:
       RobotError: one clear message naming the file and the item that is wrong.
     """
     file = _resolve(name_or_path)
+    spec, mjcf, model = _read_spec(file, name_or_path)
+    root = int(model.jnt_bodyid[0])
+    names, jids, flip, speed = _leg_joints(spec, file, mjcf, model)
+    angle, torque = _limits(spec, file, model, names, jids)
+    sole, rect, collision = _sole_and_collision(spec, file, model)
+    qpos0 = _locked_qpos(spec, file, model, jids)
+    _check_chains(file, model, root, jids, sole)
+    with contextlib.redirect_stdout(io.StringIO()):  # MJX prints that its optional Warp
+        from mujoco import mjx  # backend is missing; imported here, lazily: it imports jax
+
+    return Robot(
+        name=file.parent.name if file.name == "robot.toml" else file.stem,
+        spec_path=file,
+        mjcf_path=mjcf,
+        mj_model=model,
+        mjx_model=mjx.put_model(model),
+        leg_joints=tuple(names),
+        leg_qpos=model.jnt_qposadr[jids].astype(int),
+        leg_dofs=model.jnt_dofadr[jids].astype(int),
+        mirror_index=np.r_[np.arange(6, 12), np.arange(6)],
+        mirror_sign=np.tile(np.where(np.array(flip, dtype=bool), -1.0, 1.0), 2),
+        angle_limit=angle,
+        speed_limit=np.tile(np.asarray(speed, dtype=float), 2),
+        torque_limit=torque,
+        sole=sole,
+        sole_rect=rect,
+        collision=collision,
+        locked_qpos=qpos0,
+        mass=float(model.body_subtreemass[root]),
+        root_body=root,
+    )
+
+
+def _read_spec(file: Path, name_or_path):
+    """(the spec's TOML, the MJCF's path, its MjModel): both files read and the free joint
+    checked."""
     if not file.exists():
         raise RobotError(f"{file}: robot spec not found (robot '{name_or_path}')")
     try:
@@ -197,14 +233,16 @@ def load_robot(name_or_path="biped12") -> Robot:
         model = mujoco.MjModel.from_xml_path(str(mjcf))
     except ValueError as e:
         raise RobotError(f"{mjcf}: MuJoCo could not load it: {' '.join(str(e).split())}") from None
-
     free = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
     if len(free) != 1 or free[0] != 0:
         raise RobotError(f"{mjcf}: the first joint must be the (only) free joint of the pelvis")
-    root = int(model.jnt_bodyid[0])
     if model.dof_armature[:6].any() or model.dof_damping[:6].any():
         raise RobotError(f"{mjcf}: the free joint must have no armature or damping")
+    return spec, mjcf, model
 
+
+def _leg_joints(spec, file: Path, mjcf: Path, model):
+    """(12 leg joint names left then right, their joint ids (12,), mirror_flip, speed_limit)."""
     legs = _get(spec, "legs", file, "", dict)
     _check_keys(legs, _LEG_KEYS, file, "legs.")
     names = []
@@ -231,14 +269,11 @@ def load_robot(name_or_path="biped12") -> Robot:
         )
     if any(float(s) <= 0 for s in speed):
         raise RobotError(f"{file}: legs.speed_limit must be positive")
+    return names, np.array(jids), flip, speed
 
-    jids = np.array(jids)
-    leg_qpos = model.jnt_qposadr[jids].astype(int)
-    leg_dofs = model.jnt_dofadr[jids].astype(int)
-    mirror_index = np.r_[np.arange(6, 12), np.arange(6)]
-    mirror_sign = np.tile(np.where(np.array(flip, dtype=bool), -1.0, 1.0), 2)
 
-    # Limits: the MJCF first, the spec may override.
+def _limits(spec, file: Path, model, names, jids):
+    """(angle, torque) limits (12, 2): the MJCF's first, the spec's limits table overrides."""
     angle = np.full((12, 2), [-np.inf, np.inf])
     torque = np.full((12, 2), [-np.inf, np.inf])
     for k, j in enumerate(jids):
@@ -268,7 +303,12 @@ def load_robot(name_or_path="biped12") -> Robot:
             )
         if not np.isfinite(angle[k]).all():
             raise RobotError(f"{file}: joint '{n}' has no angle range (MJCF range or limits.range)")
+    return angle, torque
 
+
+def _sole_and_collision(spec, file: Path, model):
+    """(the sole sites per side, the sole rectangle (rear, front, half_width), the
+    self-collision points)."""
     sole_t = _get(spec, "sole", file, "", dict)
     _check_keys(sole_t, _SOLE_KEYS, file, "sole.")
     sole = {s: _point(model, _get(sole_t, s, file, "sole."), f"sole.{s}", file) for s in SIDES}
@@ -285,11 +325,14 @@ def load_robot(name_or_path="biped12") -> Robot:
         k: _point(model, _get(coll_t, k, file, "collision."), f"collision.{k}", file)
         for k in sorted(_COLLISION_KEYS)
     }
+    return sole, rect, collision
 
-    # Every other joint is locked at its nominal angle (spec value or the MJCF qpos0).
-    locked = spec.get("locked", {})
+
+def _locked_qpos(spec, file: Path, model, jids) -> np.ndarray:
+    """The model's qpos0 with every joint that is not a leg joint at its nominal angle (the
+    spec's locked table, else the MJCF's qpos0)."""
     qpos0 = model.qpos0.copy()
-    for jn, val in locked.items():
+    for jn, val in spec.get("locked", {}).items():
         j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, jn)
         if j < 0:
             raise RobotError(f"{file}: locked joint '{jn}' is not in the MJCF")
@@ -298,8 +341,11 @@ def load_robot(name_or_path="biped12") -> Robot:
         adr = model.jnt_qposadr[j]
         vals = np.atleast_1d(np.asarray(val, dtype=float))
         qpos0[adr : adr + len(vals)] = vals
+    return qpos0
 
-    # Each leg must be one chain from the pelvis down to its sole.
+
+def _check_chains(file: Path, model, root: int, jids, sole) -> None:
+    """Each leg must be one chain from the pelvis down to its sole."""
     for i, s in enumerate(SIDES):
         chain = [int(model.jnt_bodyid[j]) for j in jids[6 * i : 6 * i + 6]] + [sole[s].body]
         for a, b in zip(chain, chain[1:]):
@@ -310,30 +356,6 @@ def load_robot(name_or_path="biped12") -> Robot:
                 )
         if root not in _ancestors(model, chain[0]) and chain[0] != root:
             raise RobotError(f"{file}: legs.{s} is not attached to the free-joint body")
-    with contextlib.redirect_stdout(io.StringIO()):  # MJX prints that its optional Warp
-        from mujoco import mjx  # backend is missing; imported here, lazily: it imports jax
-
-    return Robot(
-        name=file.parent.name if file.name == "robot.toml" else file.stem,
-        spec_path=file,
-        mjcf_path=mjcf,
-        mj_model=model,
-        mjx_model=mjx.put_model(model),
-        leg_joints=tuple(names),
-        leg_qpos=leg_qpos,
-        leg_dofs=leg_dofs,
-        mirror_index=mirror_index,
-        mirror_sign=mirror_sign,
-        angle_limit=angle,
-        speed_limit=np.tile(np.asarray(speed, dtype=float), 2),
-        torque_limit=torque,
-        sole=sole,
-        sole_rect=rect,
-        collision=collision,
-        locked_qpos=qpos0,
-        mass=float(model.body_subtreemass[root]),
-        root_body=root,
-    )
 
 
 def _ancestors(model, body: int) -> set:
