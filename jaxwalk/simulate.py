@@ -64,6 +64,11 @@ class Gains:
         servo_kd: joint velocity gain, N m s/rad.
         k_p: ZMP gain of eq. 20, 1/s.
         k_c: COM gain of eq. 20, 1/s (stable for k_c > k_p > 0 on the linear inverted pendulum).
+            The defaults were chosen by `jaxwalk bench stabiliser` on the paper case
+            (results/bench/stabiliser.md): the paper's optimum and its capture-point baseline
+            walked every step of 11 of 11 walks each (nominal and 10 perturbed) with k_c / k_p
+            = 1.5, and the optimum used the least energy at (1, 1.5); the earlier (2, 6) made
+            its lateral sway grow until it fell in all 11. Another robot needs its own.
         clik: closed-loop IK error gain, 1/s.
         zmp_blend: duration of the desired-ZMP interpolation after a support change, s.
         balance: False turns eq. 20 off (x_c = x_d): plain joint tracking with feed-forward.
@@ -71,8 +76,8 @@ class Gains:
 
     servo_kp: float = 1500.0
     servo_kd: float = 40.0
-    k_p: float = 2.0
-    k_c: float = 6.0
+    k_p: float = 1.0
+    k_c: float = 1.5
     clik: float = 100.0
     zmp_blend: float = 0.03
     balance: bool = True

@@ -22,9 +22,9 @@ from jaxwalk.simulate import (
     simulate,
 )
 
-# A step known to walk with the default stabiliser: the paper case's best step of the previous
-# solver (22.86 J, stride 0.30 m, width 0.18 m). The simulator is tested on it, not on whatever
-# optimum results/ holds today (the certified 6.31 J optimum falls after 6 steps; README).
+# A step known to walk with any reasonable stabiliser: the paper case's best step of an earlier
+# solver (22.86 J, stride 0.30 m, width 0.18 m, high swing, bent knees). The simulator is tested
+# on it; the certified 6.31 J optimum (paper_optimum.npz) tests the default gains.
 STEP = Path(__file__).resolve().parent / "data" / "walkable_step.npz"
 STRIDE, WIDTH = 0.30, 0.18
 
@@ -80,16 +80,22 @@ def test_two_steps_walk(biped, reference):
     assert r.placement_error < 0.02
 
 
-def test_small_push_is_recovered(biped, reference):
-    push = ModelErrors(push=(40.0, 0.0), push_time=0.9, push_duration=0.1)
-    r = simulate(biped, reference, SimSettings(steps=4, errors=push))
-    assert not r.fell and r.steps_completed == 4
-    a = r.arrays
-    err = np.linalg.norm(a["com"][:, :2] - a["com_ref"][:, :2], axis=1)
-    during = err[(a["time"] > 0.9) & (a["time"] < 1.6)].max()
-    after = err[a["time"] > 2.8].max()
+def test_a_sideways_push_is_held_by_the_stabiliser(biped, reference):
+    """A 40 N sideways push on the pelvis: with eq. 20 the COM stays near its plan for the
+    rest of the walk; with the stabiliser off it drifts off sideways (several cm)."""
+    push = ModelErrors(push=(0.0, 40.0), push_time=0.9, push_duration=0.1)
+
+    def late_error(gains):
+        r = simulate(biped, reference, SimSettings(steps=6, errors=push, gains=gains))
+        a = r.arrays
+        err = np.linalg.norm(a["com"][:, :2] - a["com_ref"][:, :2], axis=1)
+        return r, err[(a["time"] > 0.9) & (a["time"] < 1.6)].max(), err[a["time"] > 3.2].max()
+
+    held, during, after = late_error(Gains())
+    assert not held.fell and held.steps_completed == 6
     assert during > 0.01  # the push did move the robot off its plan
-    assert after < 0.5 * during  # and the controller brought it back
+    _, _, drift = late_error(Gains(balance=False))
+    assert after < 0.02 and drift > 2.0 * after
 
 
 def test_a_robot_that_cannot_walk_is_reported_fallen(biped, reference):
@@ -182,3 +188,16 @@ def test_bench_stabiliser_walks_each_setting_as_simulate_does(biped, reference, 
         assert row["plans"]["optimum"]["steps_completed"] == want
     assert (tmp_path / "stabiliser.json").is_file()
     assert "| off | off |" in (tmp_path / "stabiliser.md").read_text()
+
+
+def test_the_default_stabiliser_walks_the_paper_optimum(biped):
+    """The certified paper optimum (tests/data/paper_optimum.npz, a copy of the 6.31 J step of
+    results/paper) walks 8 steps in the nominal model with the default gains; with the earlier
+    (k_p, k_c) = (2, 6) its lateral sway grew until it fell after 6 (bench stabiliser)."""
+    plan = io.read_npz(Path(__file__).resolve().parent / "data" / "paper_optimum.npz")
+    ref = Reference.from_plan(biped, plan, STRIDE, WIDTH)
+    walked = simulate(biped, ref, SimSettings(steps=8))
+    assert not walked.fell and walked.steps_completed == 8
+    assert np.median(walked.cost_per_step) < 1.6 * float(plan["cost"])
+    old = simulate(biped, ref, SimSettings(steps=8, gains=Gains(k_p=2.0, k_c=6.0)))
+    assert old.fell and old.steps_completed < 8
