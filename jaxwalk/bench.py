@@ -505,9 +505,8 @@ def bench_stabiliser(
     import dataclasses
     import multiprocessing as mp
 
-    from jaxwalk import simulate as S
-
     from jaxwalk import search
+    from jaxwalk import simulate as S
 
     case = Path(case_dir)
     S.load_plan(case)  # a missing or broken case fails before any walk

@@ -339,9 +339,6 @@ def cmd_simulate(args) -> int:
     """Closed-loop execution of a case's best step in MuJoCo: sim.json, sim.npz, figures.
 
     CASE_DIR may also be a sweep folder: every case in it is simulated."""
-    # Offscreen rendering (the filmstrip): the GL backend is chosen when mujoco is first
-    # imported, so before any import below.
-    os.environ.setdefault("MUJOCO_GL", "egl")
     _check_sim_options(args)
     cases = _case_dirs("simulate", Path(args.case_dir))
     if cases is None:
@@ -427,9 +424,6 @@ def _start_plan(case_dir: Path, run: dict, start: int) -> dict:
 
 def cmd_baseline(args) -> int:
     """The capture-point baseline for a case's gait, executed like the optimum: baseline.json."""
-    # Offscreen rendering (the filmstrip): the GL backend is chosen when mujoco is first
-    # imported, so before any import below.
-    os.environ.setdefault("MUJOCO_GL", "egl")
     import time
 
     _check_sim_options(args)
@@ -514,6 +508,10 @@ def _command(sub, name: str, summary: str, example: str, fn):
 
 
 def main(argv=None) -> int:
+    # Offscreen rendering (simulate's and baseline's filmstrips): MuJoCo picks its GL backend
+    # when it is first imported, and building the parser imports it (the stabiliser's default
+    # gains), so this comes first.
+    os.environ.setdefault("MUJOCO_GL", "egl")
     p = argparse.ArgumentParser(
         prog="jaxwalk",
         description=__doc__.split("\n\n")[0].replace("\n", " "),

@@ -201,3 +201,21 @@ def test_the_default_stabiliser_walks_the_paper_optimum(biped):
     assert np.median(walked.cost_per_step) < 1.6 * float(plan["cost"])
     old = simulate(biped, ref, SimSettings(steps=8, gains=Gains(k_p=2.0, k_c=6.0)))
     assert old.fell and old.steps_completed < 8
+
+
+def test_the_command_line_picks_offscreen_gl_before_mujoco_is_imported():
+    """MuJoCo chooses its GL backend at import; the command line imports it while building its
+    parser, so MUJOCO_GL=egl must already be set by then (else no filmstrip)."""
+    code = (
+        "import os, sys\n"
+        "os.environ.pop('MUJOCO_GL', None)\n"
+        "from jaxwalk import cli\n"
+        "try:\n"
+        "    cli.main(['simulate', '--help'])\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "print('mujoco' in sys.modules, os.environ.get('MUJOCO_GL'))\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    imported, gl = p.stdout.split()[-2:]
+    assert imported == "False" or gl == "egl"
