@@ -554,9 +554,23 @@ def run_case(
         f"rule {check['consistency_rule_max_rel']:.1e}, cost {check['cost_from_mj_inverse']:.3f} J "
         f"vs {float(traj['cost']):.3f} J"
     )
-    rest = {k: v for k, v in check.items() if not k.endswith("_c")}
+    _write_solutions(folder / "solutions.npz", r, origin)
+    io.write_npz(folder / "best.npz", **traj)
+    summary = _summary(case, problem, r, best, pick, origin, n_warm, source)
+    summary["verification"] = {k: v for k, v in check.items() if not k.endswith("_c")}
+    run = _run_record(case, robot, r, summary, wall=time.perf_counter() - t_start)
+    io.write_json(folder / "run.json", run)  # last: marks the case complete
+    from jaxwalk.report import report_case
+
+    report_case(folder)
+    log(f"  wrote {folder} in {run['timing']['wall_s']:.1f} s")
+    return run
+
+
+def _write_solutions(path: Path, r: SearchResult, origin: np.ndarray) -> None:
+    """solutions.npz: every start's point, cost, certificate and counters (docs/results.md)."""
     io.write_npz(
-        folder / "solutions.npz",
+        path,
         ctrl=r.ctrl,
         cost=r.cost,
         max_violation=r.max_violation,
@@ -574,7 +588,15 @@ def run_case(
         lam_in=np.asarray(r.solver.lam_in),
         **{f"violation_{k}": v for k, v in r.violation.items()},
     )
-    io.write_npz(folder / "best.npz", **traj)
+
+
+def _summary(
+    case: CaseConfig, problem, r: SearchResult, best: int, pick: int, origin, n_warm: int, source
+) -> dict:
+    """run.json's ``summary`` (all but ``verification``): the converged starts, the best, how
+    the starts stopped and the margins of the reported start ``pick``."""
+    robot = problem.robot
+    n_conv = int(r.converged.sum())
     best_margin = P.margins(problem, jnp.asarray(r.ctrl[pick]))  # one evaluation, every group
     margins = {
         g: {
@@ -634,9 +656,13 @@ def run_case(
         "ik_solved": r.n_ik_ok,
         "constraint_margins": margins,
         "trajectory_index": pick,
-        "verification": rest,
     }
-    wall = time.perf_counter() - t_start
+    return summary
+
+
+def _run_record(case: CaseConfig, robot, r: SearchResult, summary: dict, *, wall: float) -> dict:
+    """run.json: the config, the robot as solved, the timing and the summary."""
+    n_conv = int(r.converged.sum())
     run = {
         "config": {**case.to_dict(), "robot": _robot_of(case, robot)},
         "robot": {
@@ -667,11 +693,6 @@ def run_case(
         },
         "summary": summary,
     }
-    io.write_json(folder / "run.json", run)  # last: marks the case complete
-    from jaxwalk.report import report_case
-
-    report_case(folder)
-    log(f"  wrote {folder} in {wall:.1f} s")
     return run
 
 
