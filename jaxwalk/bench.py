@@ -6,6 +6,7 @@ machine is shared and noisy, so ratios matter more than absolute numbers.
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
 import time
@@ -464,8 +465,10 @@ from the seeds of `jaxwalk simulate` and `baseline` (simulate.TRIAL_SEED + t), s
 numbers those commands report are not the ones the gains were chosen on."""
 
 
-def _stabiliser_walk(case_dir: str, plan_name: str, gains: dict, seed: int | None, steps: int):
-    """One closed-loop walk (a worker's job): (steps completed, median J per executed step)."""
+@functools.cache
+def _stabiliser_reference(case_dir: str, plan_name: str):
+    """(robot, Reference) of a case's plan, read and built once per worker process (a walk
+    is one of hundreds on the same two plans)."""
     from jaxwalk import simulate as S
 
     plan, run = S.load_plan(case_dir)
@@ -473,7 +476,14 @@ def _stabiliser_walk(case_dir: str, plan_name: str, gains: dict, seed: int | Non
         plan = io.read_npz(Path(case_dir) / "baseline_plan.npz", io.BEST_KEYS)
     cfg = run["config"]
     robot = load_robot(cfg.get("robot", "biped12"))
-    ref = S.Reference.from_plan(robot, plan, cfg["stride"], cfg["width"])
+    return robot, S.Reference.from_plan(robot, plan, cfg["stride"], cfg["width"])
+
+
+def _stabiliser_walk(case_dir: str, plan_name: str, gains: dict, seed: int | None, steps: int):
+    """One closed-loop walk (a worker's job): (steps completed, median J per executed step)."""
+    from jaxwalk import simulate as S
+
+    robot, ref = _stabiliser_reference(case_dir, plan_name)
     errors = S.ModelErrors() if seed is None else S.DEFAULT_ERRORS
     res = S.simulate(
         robot,
