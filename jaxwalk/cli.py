@@ -198,17 +198,15 @@ def _load_case(cmd: str, case_dir: Path):
     from jaxwalk.robot import load_robot
     from jaxwalk.simulate import load_plan
 
-    plan, run = load_plan(case_dir)
-    cfg = run.get("config")
-    if not isinstance(cfg, dict) or not all(k in cfg for k in ("stride", "width", "step_time")):
-        raise InputError(f"{case_dir / 'run.json'}: key 'config' lacks stride, width or step_time")
-    if not run.get("summary", {}).get("n_converged"):
+    plan, run = load_plan(case_dir)  # run.json checked against records.RunRecord
+    cfg = run["config"]
+    if not run["summary"]["n_converged"]:
         print(
             f"jaxwalk {cmd}: {case_dir}: warning: no start converged; best.npz is the least"
             " infeasible start",
             file=sys.stderr,
         )
-    return plan, run, load_robot(cfg.get("robot", "biped12"))
+    return plan, run, load_robot(cfg["robot"])
 
 
 def _open_case(cmd: str, args, case_dir: Path):
@@ -359,7 +357,7 @@ def cmd_simulate(args) -> int:
 def _simulate_case(args, case_dir: Path, out: Path) -> int:
     import time
 
-    from jaxwalk import io
+    from jaxwalk import io, records
     from jaxwalk.report import report_simulation
 
     opened = _open_case("simulate", args, case_dir)
@@ -391,7 +389,7 @@ def _simulate_case(args, case_dir: Path, out: Path) -> int:
         "filmstrip": film,
         "wall_s_total": time.perf_counter() - t0,
     }
-    io.write_json(out / "sim.json", res)
+    records.write_sim(out, res)
     for path in report_simulation(out):
         print(path)
     print(f"wrote {out / 'sim.json'} in {res['wall_s_total']:.1f} s")
@@ -436,7 +434,7 @@ def cmd_baseline(args) -> int:
     setup_jax(x64=True)
     import numpy as np
 
-    from jaxwalk import io
+    from jaxwalk import io, records
     from jaxwalk.capture_point import baseline_plan
     from jaxwalk.config import CaseConfig
     from jaxwalk.report import report_simulation
@@ -478,7 +476,7 @@ def cmd_baseline(args) -> int:
         "optimal_planned_cost": float(plan["cost"]),
         "wall_s_total": time.perf_counter() - t0,
     }
-    io.write_json(out / "baseline.json", doc)
+    records.write_baseline(out, doc)
     for path in report_simulation(out):
         print(path)
     print(f"wrote {out / 'baseline.json'}")

@@ -1,4 +1,4 @@
-"""Atomic result files, and reading a case folder back.
+"""Atomic result files, and reading them back with errors that name the file.
 
 Every writer writes to a temporary file in the target's folder, flushes and fsyncs it, then
 ``os.replace``-s it over the target (atomic on POSIX and Windows within one file system) and
@@ -6,7 +6,7 @@ fsyncs the folder. A reader therefore sees either the old file or the whole new 
 half-written file, even if the process is killed mid-write. On failure the temporary file is
 removed and the old target, if any, is left as it was.
 
-A sweep writes ``run.json`` last, so its presence (with a ``summary``) marks a complete case.
+Reading a case folder back (run.json, checked against its schema) is `jaxwalk.records`.
 """
 
 from __future__ import annotations
@@ -32,8 +32,6 @@ __all__ = [
     "MissingInput",
     "out_folder",
     "atomic_open",
-    "case_complete",
-    "read_case",
     "read_json",
     "read_npz",
     "save_figure",
@@ -258,43 +256,3 @@ def out_folder(path: PathLike, create: bool = True) -> Path:
     except OSError as e:
         raise InputError(f"{path}: cannot create the output folder: {e.strerror}") from None
     return path
-
-
-def case_complete(case_dir: PathLike) -> bool:
-    """True iff run.json, solutions.npz and best.npz exist and run.json parses with a
-    ``summary``. The sweep writes run.json last, so this marks a finished case."""
-    case_dir = Path(case_dir)
-    if not all((case_dir / name).is_file() for name in CASE_FILES):
-        return False
-    try:
-        run = read_json(case_dir / "run.json")
-    except (OSError, ValueError):
-        return False
-    return isinstance(run, dict) and "summary" in run
-
-
-def read_case(case_dir: PathLike) -> dict[str, Any]:
-    """Load a case folder.
-
-    Returns:
-        ``{"dir": Path, "run": dict, "solutions": {key: array}, "best": {key: array}}``.
-
-    Raises:
-        FileNotFoundError: the folder or one of ``CASE_FILES`` is missing (the message names
-            it); ValueError: a file does not parse.
-    """
-    case_dir = Path(case_dir)
-    if not case_dir.is_dir():
-        raise MissingInput(f"{case_dir}: no such case folder")
-    missing = [name for name in CASE_FILES if not (case_dir / name).is_file()]
-    if missing:
-        raise MissingInput(
-            f"{case_dir}: case folder lacks {', '.join(missing)}"
-            " (an interrupted sweep? rerun it to complete the case)"
-        )
-    return {
-        "dir": case_dir,
-        "run": read_json(case_dir / "run.json", ("config", "summary")),
-        "solutions": read_npz(case_dir / "solutions.npz"),
-        "best": read_npz(case_dir / "best.npz", BEST_KEYS),
-    }

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from jaxwalk import io
+from jaxwalk import io, records
 
 __all__ = ["GaitLibrary", "GridPoint"]
 
@@ -71,13 +71,9 @@ class GridPoint:
 
 
 def _point(folder: Path) -> GridPoint:
-    path = folder / "run.json"
-    run = io.read_json(path)
-    cfg, summary = run.get("config") or {}, run.get("summary") or {}
-    for key in ("stride", "step_time", "n_ctrl"):
-        if cfg.get(key) is None:
-            raise io.InputError(f"{path}: lacks key 'config.{key}'")
-    n_conv = int(summary.get("n_converged") or 0)
+    run = records.read_run(folder)
+    cfg, summary = run["config"], run["summary"]
+    n_conv = summary["n_converged"]
 
     def num(x: Any) -> float | None:
         return float(x) if isinstance(x, (int, float)) and math.isfinite(x) else None
@@ -140,13 +136,10 @@ class GaitLibrary:
             raise io.MissingInput(f"{folder}: no such gait library folder")
         sweep_path = folder / "sweep.json"
         if sweep_path.is_file():
-            sweep = io.read_json(sweep_path)
-            names = sweep.get("cases") if isinstance(sweep, dict) else None
-            if not (isinstance(names, list) and all(isinstance(n, str) for n in names)):
-                raise io.InputError(f"{sweep_path}: key 'cases' must be a list of case names")
+            names = records.read_sweep(folder)["cases"]
         else:
             names = sorted(p.name for p in folder.iterdir() if p.is_dir())
-        complete = [n for n in names if io.case_complete(folder / n)]
+        complete = [n for n in names if records.case_complete(folder / n)]
         missing = tuple(n for n in names if n not in complete) if sweep_path.is_file() else ()
         if not complete:
             listed = ", ".join(names[:4]) + (", ..." if len(names) > 4 else "")

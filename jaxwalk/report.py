@@ -19,7 +19,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 from matplotlib.ticker import MaxNLocator
 
-from jaxwalk import io, tables
+from jaxwalk import io, records, tables
 from jaxwalk.tables import fmt as _fmt
 from jaxwalk.tables import get as _get
 
@@ -713,7 +713,7 @@ def report_case(case_dir: str | os.PathLike[str]) -> list[Path]:
     Raises:
         FileNotFoundError: a file is missing (named); ReportError: a needed field is missing.
     """
-    case = io.read_case(case_dir)
+    case = records.read_case(case_dir)
     _check_fields(case)
     run, sol, best, folder = case["run"], case["solutions"], case["best"], case["dir"]
     cfg, robot = run["config"], run["robot"]
@@ -783,7 +783,7 @@ SIM_FIGURES = ("sim_cost.png", "sim_tracking.png")
 def _baseline_cost(folder: Path, run: Mapping[str, Any]) -> float | None:
     """The capture-point baseline's executed cost per step (baseline.json), if there is one."""
     if (folder / "baseline.json").is_file():
-        return _get(io.read_json(folder / "baseline.json"), "cost_per_step_mean")
+        return records.read_baseline(folder)["cost_per_step_mean"]
     return _get(run, "summary.baseline_cost")
 
 
@@ -895,8 +895,8 @@ def sim_tracking_figure(
 
 
 def _simulation_figures(folder: Path) -> list[Path]:
-    sim = io.read_json(folder / "sim.json") if (folder / "sim.json").is_file() else None
-    base = io.read_json(folder / "baseline.json") if (folder / "baseline.json").is_file() else None
+    sim = records.read_sim(folder) if (folder / "sim.json").is_file() else None
+    base = records.read_baseline(folder) if (folder / "baseline.json").is_file() else None
     written = [io.save_figure(sim_cost_figure(sim, base), folder / SIM_FIGURES[0], dpi=DPI)]
     if sim is not None and (folder / "sim.npz").is_file():
         fig = sim_tracking_figure(
@@ -911,8 +911,8 @@ def _simulation_figures(folder: Path) -> list[Path]:
 
 def simulation_markdown(folder: Path) -> str:
     """The closed-loop section of summary.md: planned against executed, and the baseline."""
-    sim = io.read_json(folder / "sim.json") if (folder / "sim.json").is_file() else None
-    base = io.read_json(folder / "baseline.json") if (folder / "baseline.json").is_file() else None
+    sim = records.read_sim(folder) if (folder / "sim.json").is_file() else None
+    base = records.read_baseline(folder) if (folder / "baseline.json").is_file() else None
     lines = ["## Closed-loop execution in MuJoCo", ""]
     rows = []
     for doc, name in ((sim, "optimal gait"), (base, "capture-point baseline")):
@@ -987,7 +987,7 @@ def _sibling_convergence(folder: Path, cfg: Mapping[str, Any]) -> dict[str, dict
     for other in sorted(folder.parent.iterdir()):
         if other == folder or not (other / "run.json").is_file():
             continue
-        o = io.read_json(other / "run.json")
+        o = records.read_run(other)
         c = o.get("config", {})
         if all(c.get(k) == cfg.get(k) for k in SAME_GAIT) and c.get("init") != cfg.get("init"):
             for s, v in (_get(o, "summary.convergence") or {}).items():
@@ -1033,8 +1033,8 @@ def sweep_markdown(cases: Sequence[Path]) -> str:
     """One table over the cases of a sweep folder (e.g. the same gait with each init strategy)."""
     rows = []
     for case_dir in cases:
-        run = io.read_json(case_dir / "run.json")
-        c, sm, tm = run.get("config", {}), run.get("summary", {}), run.get("timing", {})
+        run = records.read_run(case_dir)
+        c, sm, tm = run["config"], run["summary"], run["timing"]
         n = c.get("n_starts")
         rows.append(
             [

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from jaxwalk import guess, io
+from jaxwalk import guess, io, records
 from jaxwalk import problem as P
 from jaxwalk import solver as S
 from jaxwalk.certify import Certificate, certify_kkt_point
@@ -410,13 +410,13 @@ def warm_start_source(case: CaseConfig, out: Path) -> tuple[str | None, np.ndarr
     mine = {k: v for k, v in case.to_dict().items() if k not in _GAIT_KEYS}
     best: tuple[float, str] | None = None
     for folder in sorted(out.iterdir()):
-        if folder.name == case.name or not io.case_complete(folder):
+        if folder.name == case.name or not records.case_complete(folder):
             continue
-        run = io.read_json(folder / "run.json")
-        cfg = run.get("config", {})
+        run = records.read_run(folder)
+        cfg = run["config"]
         if {k: v for k, v in cfg.items() if k not in _GAIT_KEYS} != mine:
             continue
-        if not run.get("summary", {}).get("n_converged"):
+        if not run["summary"]["n_converged"]:
             continue
         d = (
             abs(cfg["stride"] - case.stride) / 0.1
@@ -559,7 +559,7 @@ def run_case(
     summary = _summary(case, problem, r, best, pick, origin, n_warm, source)
     summary["verification"] = {k: v for k, v in check.items() if not k.endswith("_c")}
     run = _run_record(case, robot, r, summary, wall=time.perf_counter() - t_start)
-    io.write_json(folder / "run.json", run)  # last: marks the case complete
+    records.write_run(folder, run)  # last: marks the case complete
     from jaxwalk.report import report_case
 
     report_case(folder)
@@ -731,12 +731,12 @@ def run_sweep(cases, out: Path, *, config_path=None, study: str | None = None) -
     # search.
     problems = {}
     for case in cases:
-        if not io.case_complete(out / case.name):
+        if not records.case_complete(out / case.name):
             problems[case.name] = prepare(case, config_path)
             check_memory(problems[case.name], config_path)
     io.out_folder(out)
-    io.write_json(
-        out / "sweep.json",
+    records.write_sweep(
+        out,
         {
             "config_path": _rel(config_path) if config_path is not None else None,
             "study": study,
@@ -744,7 +744,7 @@ def run_sweep(cases, out: Path, *, config_path=None, study: str | None = None) -
         },
     )
     for case in cases:
-        if io.case_complete(out / case.name):
+        if records.case_complete(out / case.name):
             print(f"case {case.name}: complete in {out / case.name}, skipped")
             if not (out / case.name / "summary.md").is_file():  # killed while reporting
                 from jaxwalk.report import report_case
@@ -752,7 +752,7 @@ def run_sweep(cases, out: Path, *, config_path=None, study: str | None = None) -
                 report_case(out / case.name)
             continue
         run_case(case, out, config_path=config_path, problem=problems[case.name])
-    done = [out / c.name for c in cases if io.case_complete(out / c.name)]
+    done = [out / c.name for c in cases if records.case_complete(out / c.name)]
     if len(done) > 1:  # the sweep's own table, one row per case (as `jaxwalk report` writes it)
         from jaxwalk.report import sweep_markdown
 

@@ -683,7 +683,7 @@ def _geoms_of(m: mujoco.MjModel, body: int) -> set[int]:
 
 def load_plan(case_dir: str | Path) -> tuple[dict, dict]:
     """best.npz and run.json of a case folder; FileNotFoundError naming the missing file."""
-    from jaxwalk import io
+    from jaxwalk import io, records
 
     case_dir = Path(case_dir)
     if not case_dir.is_dir():
@@ -693,7 +693,7 @@ def load_plan(case_dir: str | Path) -> tuple[dict, dict]:
             raise io.MissingInput(
                 f"{case_dir}: missing {name} (run `jaxwalk sweep` for this case first)"
             )
-    run = io.read_json(case_dir / "run.json", ("config",))
+    run = records.read_run(case_dir)
     return io.read_npz(case_dir / "best.npz", io.BEST_KEYS), run
 
 

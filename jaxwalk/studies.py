@@ -13,7 +13,7 @@ every case is done. The studies:
   cost and the cost of transport), ``library.md``; and, where a sibling folder
   ``<OUT>_cold`` holds cold reference cases of the same names, ``warm_vs_cold.json``.
 
-Only complete case folders (``io.case_complete``) are used; the others are named in the study's
+Only complete case folders (``records.case_complete``) are used; the others are named in the study's
 files as missing, so a study of an interrupted sweep says what it lacks. Like ``report``, this
 module never imports jax or the solver: figures are ``matplotlib.figure.Figure`` objects drawn
 with the Agg renderer, and every file is written with the atomic writers of ``jaxwalk.io``.
@@ -34,7 +34,7 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch, Rectangle
 
-from jaxwalk import io
+from jaxwalk import io, records
 from jaxwalk.tables import fmt as _fmt
 from jaxwalk.tables import get as _get
 from jaxwalk.tables import table as _md_table
@@ -116,14 +116,10 @@ def read_sweep(out_dir: PathLike) -> dict[str, Any]:
         raise io.MissingInput(
             f"{path}: missing (a sweep folder written by `jaxwalk sweep` holds sweep.json)"
         )
-    sweep = io.read_json(path)
-    if not isinstance(sweep, dict):
-        raise io.InputError(f"{path}: must hold a JSON object, got {type(sweep).__name__}")
-    if "cases" not in sweep:
-        raise io.InputError(f"{path}: lacks key 'cases' (the case names of the sweep, in order)")
+    sweep = records.read_sweep(out_dir)
     cases = sweep["cases"]
-    if not (isinstance(cases, list) and all(isinstance(c, str) and c for c in cases)):
-        raise io.InputError(f"{path}: key 'cases' must be a list of case names (strings)")
+    if not all(cases):
+        raise io.InputError(f"{path}: key 'cases' holds an empty case name")
     study = sweep.get("study")
     if study is not None and study not in _WRITERS:
         raise io.InputError(
@@ -137,8 +133,8 @@ def _complete_runs(out_dir: Path, cases: Sequence[str]) -> tuple[list[dict], lis
     runs, missing = [], []
     for name in cases:
         folder = out_dir / name
-        if io.case_complete(folder):
-            run = io.read_json(folder / "run.json")
+        if records.case_complete(folder):
+            run = records.read_run(folder)
             runs.append({"case": name, "dir": folder, **run})
         else:
             missing.append(name)
@@ -584,11 +580,7 @@ def _index(axis: Sequence[float], v: float) -> int:
 
 def _sim_columns(folder: Path | None) -> dict[str, Any]:
     """Closed-loop columns from the case's sim.json (``jaxwalk simulate``), if there is one."""
-    sim = (
-        io.read_json(folder / "sim.json")
-        if folder is not None and (folder / "sim.json").is_file()
-        else {}
-    )
+    sim = records.read_sim(folder) if folder is not None and (folder / "sim.json").is_file() else {}
     return {
         "sim_steps": sim.get("steps_completed"),
         "sim_fell": sim.get("fell"),
@@ -744,7 +736,7 @@ def library(out_dir: PathLike) -> list[Path]:
     written.append(io.save_figure(fig, out_dir / "library.png", dpi=DPI))
     written.append(io.write_text(out_dir / "library.md", library_markdown(summary)))
     cold = out_dir.with_name(out_dir.name + "_cold")
-    if cold.is_dir() and any(io.case_complete(p) for p in cold.iterdir()):
+    if cold.is_dir() and any(records.case_complete(p) for p in cold.iterdir()):
         written.append(warm_vs_cold(out_dir, cold))
     return written
 
@@ -925,9 +917,9 @@ def library_markdown(summary: Mapping[str, Any]) -> str:
 def _case_runs(folder: Path) -> dict[str, dict]:
     """run.json (with ``case`` and ``dir``) of every complete case folder in ``folder``."""
     return {
-        p.name: {"case": p.name, "dir": p, **io.read_json(p / "run.json")}
+        p.name: {"case": p.name, "dir": p, **records.read_run(p)}
         for p in sorted(folder.iterdir())
-        if io.case_complete(p)
+        if records.case_complete(p)
     }
 
 

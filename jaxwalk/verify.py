@@ -167,13 +167,13 @@ def recheck_case(case_dir, *, tol: float | None = None) -> dict:
     """
     from pathlib import Path
 
-    from jaxwalk import io
+    from jaxwalk import io, records
     from jaxwalk import problem as P
     from jaxwalk.config import CaseConfig
     from jaxwalk.robot import load_robot
 
     case_dir = Path(case_dir)
-    run = io.read_json(case_dir / "run.json", ("config",))
+    run = records.read_run(case_dir)
     best = io.read_npz(case_dir / "best.npz", (*io.BEST_KEYS, "ctrl"))
     case = CaseConfig.from_dict(run["config"], source=str(case_dir / "run.json"))
     tol = case.solver.tol if tol is None else tol

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fakes import run_record
 
-from jaxwalk import cli, io
-from jaxwalk.config import CaseConfig
+from jaxwalk import cli, io, records
 from jaxwalk.robot import ASSETS
 
 DATA = Path(__file__).parent / "data"
@@ -31,11 +31,11 @@ def write_case(folder: Path) -> Path:
         cost=np.array([float(best["cost"])]),
         converged=np.array([True]),
     )
-    cfg = CaseConfig(name=folder.name, n_starts=1).to_dict()
-    io.write_json(
-        folder / "run.json",
-        {"config": cfg, "summary": {"n_converged": 1, "best_cost": float(best["cost"])}},
+    run = run_record(
+        config={"name": folder.name, "n_starts": 1},
+        summary={"n_converged": 1, "best_cost": float(best["cost"])},
     )
+    records.write_run(folder, run)
     return folder
 
 
@@ -125,7 +125,7 @@ def test_a_run_json_with_a_bad_config_value_names_the_key(capsys, case):
     doc["config"]["stride"] = "far"
     io.write_json(case / "run.json", doc)
     line = run(capsys, "baseline", case, "--trials", "0")
-    assert str(case / "run.json") in line and "'stride' must be a number" in line
+    assert str(case / "run.json") in line and "key 'config.stride': expected a number" in line
 
 
 @pytest.mark.parametrize("command", ["report", "verify", "simulate", "baseline"])

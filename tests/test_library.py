@@ -2,8 +2,9 @@
 
 import numpy as np
 import pytest
+from fakes import run_record
 
-from jaxwalk import io
+from jaxwalk import io, records
 from jaxwalk.library import GaitLibrary
 
 STRIDES, TIMES = (0.2, 0.3, 0.4), (0.6, 0.8)
@@ -32,27 +33,22 @@ def write_point(folder, stride, step_time, ctrl, *, converged=True, n_ctrl=None)
         cost=np.float64(5.0),
         ctrl=ctrl,
     )
-    io.write_json(
-        folder / "run.json",
-        {
-            "config": {
-                "name": folder.name,
-                "robot": "biped12",
-                "stride": stride,
-                "width": 0.18,
-                "step_time": step_time,
-                "n_ctrl": n_ctrl,
-                "n_starts": 1,
-            },
-            "robot": {"mass": 50.0},
-            "timing": {"wall_s": 1.0},
-            "summary": {
-                "n_converged": int(converged),
-                "best_cost": 5.0 if converged else None,
-                "cost_of_transport": 0.1 if converged else None,
-            },
+    run = run_record(
+        config={
+            "name": folder.name,
+            "stride": stride,
+            "width": 0.18,
+            "step_time": step_time,
+            "n_ctrl": n_ctrl,
+            "n_starts": 1,
+        },  # fmt: skip
+        summary={
+            "n_converged": int(converged),
+            "best_cost": 5.0 if converged else None,
+            "cost_of_transport": 0.1 if converged else None,
         },
     )
+    records.write_run(folder, run)
 
 
 @pytest.fixture

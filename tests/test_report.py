@@ -6,15 +6,11 @@ import sys
 
 import numpy as np
 import pytest
+from fakes import run_record
 
 from jaxwalk import io, report
 from jaxwalk.config import CaseConfig
 
-LEG_JOINTS = [
-    f"{side}_{joint}"
-    for side in ("left", "right")
-    for joint in ("hip_yaw", "hip_roll", "hip_pitch", "knee", "ankle_pitch", "ankle_roll")
-]
 SOLE = {"rear": 0.07, "front": 0.12, "half_width": 0.0475}
 
 
@@ -134,13 +130,9 @@ def write_case(folder, *, n_starts=60, baseline_cost=None, seed=0):
         {
             "config": cfg.to_dict(),
             "robot": {
-                "mjcf": "assets/biped12/biped12.xml",
-                "stance_site": "left_sole",
-                "swing_site": "right_sole",
-                "leg_joints": LEG_JOINTS,
-                "mass": 50.0,
+                **run_record()["robot"],  # mjcf, sites, leg joints, 50 kg
                 "speed_limit": [3.14, 2, 2, 2, 2, 2] * 2,
-                "torque_limit": [100, 176, 176, 176, 176, 100] * 2,
+                "torque_limit": [[-t, t] for t in [100, 176, 176, 176, 176, 100] * 2],
                 "angle_limit": [[-0.5, 0.5]] * 12,
                 "sole": SOLE,
             },
@@ -193,13 +185,14 @@ def test_report_case_writes_every_figure_and_the_summary(tmp_path):
 def test_summary_skips_missing_optional_fields(tmp_path):
     folder = write_case(tmp_path / "bare")
     run = io.read_json(folder / "run.json")
-    for key in ("convergence", "constraint_margins", "versions", "cost_of_transport"):
+    for key in ("convergence", "constraint_margins"):  # optional in records.SummaryRecord
         del run["summary"][key]
-    del run["timing"], run["robot"]["speed_limit"]
+    run["summary"]["cost_of_transport"] = None
+    del run["robot"]["speed_limit"]
     io.write_json(folder / "run.json", run)
     report.report_case(folder)
     text = (folder / "summary.md").read_text()
-    assert "## Timing" not in text and "## Versions" not in text
+    assert "## Constraint margins" not in text
     assert "## Convergence by initial guess" in text  # rebuilt from solutions.npz's init
     assert "(E / (m g stride), dimensionless)" in text  # from mass and stride
 
@@ -211,7 +204,7 @@ def test_no_converged_start(tmp_path):
     sol["cost"][:] = np.nan
     io.write_npz(folder / "solutions.npz", **sol)
     run = io.read_json(folder / "run.json")
-    run["summary"].update(best_cost=None, best_index=None, n_converged=0)
+    run["summary"].update(best_cost=None, best_index=-1, n_converged=0)
     io.write_json(folder / "run.json", run)
     report.report_case(folder)
     assert "no converged start" in (folder / "summary.md").read_text()
@@ -263,7 +256,9 @@ def test_same_gait_from_another_init_is_listed_beside(tmp_path):
     b = write_case(tmp_path / "b", seed=1)
     run = io.read_json(b / "run.json")
     run["config"]["init"] = "line"
-    run["summary"]["convergence"] = {"line": {"n_starts": 60, "n_converged": 7, "best_cost": 9.5}}
+    run["summary"]["convergence"] = {
+        "line": {"n_starts": 60, "n_converged": 7, "rate": 7 / 60, "best_cost": 9.5}
+    }
     io.write_json(b / "run.json", run)
     report.report_dir(tmp_path)
     text = (tmp_path / "a" / "summary.md").read_text()

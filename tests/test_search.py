@@ -6,8 +6,9 @@ import json
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from fakes import run_record
 
-from jaxwalk import io, search
+from jaxwalk import io, records, search
 from jaxwalk.config import CaseConfig, ConfigError, Solver
 from jaxwalk.verify import verify_best
 
@@ -79,7 +80,7 @@ def test_best_solution_passes_the_mujoco_c_recheck(small_run, biped):
 
 def test_files_follow_the_contract_and_a_rerun_skips(small_run, capsys):
     folder, run = small_run
-    assert io.case_complete(folder)
+    assert records.case_complete(folder)
     sol = io.read_npz(folder / "solutions.npz")
     assert sol["ctrl"].shape == (4, 12, 8) and sol["ctrl"].dtype == np.float64
     assert sol["init_ctrl"].shape == (4, 12, 8)
@@ -194,7 +195,7 @@ def test_warm_start_source_picks_the_nearest_converged_gait(tmp_path):
         conv = np.array([True, True, n_conv > 2, False])
         io.write_npz(d / "solutions.npz", ctrl=ctrl, cost=cost, converged=conv)
         io.write_npz(d / "best.npz", ctrl=ctrl[1])
-        io.write_json(d / "run.json", {"config": c.to_dict(), "summary": {"n_converged": n_conv}})
+        records.write_run(d, run_record(c.to_dict(), {"n_converged": n_conv}))
 
     write("near_failed", 0, stride=0.26)  # nearest, but nothing converged
     write("near", 3, stride=0.20)

@@ -7,10 +7,12 @@ import sys
 
 import numpy as np
 import pytest
+from fakes import run_record, sim_record
 
-from jaxwalk import io, studies
+from jaxwalk import io, records, studies
 
 MASS = 50.0
+BASE = run_record()  # the required fields the tests below do not set
 
 
 def write_case(
@@ -79,12 +81,18 @@ def write_case(
             "n_starts": n_starts,
             "seed": seed,
             "init": "arc",
+            "periodic": True,
             "warm_starts": n_warm,
             "constraints": {"zmp_margin": 0.02},
             "solver": {"max_outer": 1},
         },
-        "robot": {"mass": MASS},
-        "timing": {"wall_s": wall_s, "compile_s": 1.0, "solve_s": solve_s or wall_s / 2},
+        "robot": {**BASE["robot"], "mass": MASS},
+        "timing": {
+            **BASE["timing"],
+            "wall_s": wall_s,
+            "compile_s": 1.0,
+            "solve_s": solve_s or wall_s / 2,
+        },  # fmt: skip
         "summary": {
             "n_converged": n_conv,
             "best_cost": best_cost,
@@ -92,6 +100,7 @@ def write_case(
             "cost_of_transport": (
                 None if best_cost is None else best_cost / (MASS * 9.81 * stride)
             ),
+            "versions": {"jaxwalk": "0.1.0"},
             "warm_start": {
                 "source": source,
                 "n_warm": n_warm,
@@ -107,7 +116,7 @@ def write_case(
             ),
         },
     }
-    io.write_json(folder / "run.json", run)
+    records.write_run(folder, run)
     return folder
 
 
@@ -353,9 +362,7 @@ def test_studies_import_no_jax():
 
 def test_library_reads_the_closed_loop_columns(lib_sweep):
     case = lib_sweep / lib_name(0.1, 0.8)
-    io.write_json(
-        case / "sim.json", {"steps_completed": 10, "fell": False, "executed_cost_mean": 19.5}
-    )
+    records.write_sim(case, sim_record(steps_completed=10, fell=False, executed_cost_mean=19.5))
     studies.library(lib_sweep)
     with open(lib_sweep / "library.csv", newline="") as f:
         table = {r["case"]: r for r in csv.DictReader(f)}

@@ -15,7 +15,7 @@ import subprocess
 import sys
 import time
 
-from jaxwalk import io
+from jaxwalk import io, records
 
 SWEEP = """\
 robot = "biped12"
@@ -90,7 +90,7 @@ def test_killed_sweep_resumes(tmp_path):
         timeout=TIMEOUT,
     )  # fmt: skip
     assert rerun.returncode == 0, rerun.stdout + rerun.stderr
-    assert all(io.case_complete(out / name) for name in CASES)
+    assert all(records.case_complete(out / name) for name in CASES)
     # a case killed between run.json and its report gets its report on the rerun
     assert all((out / name / "summary.md").is_file() for name in CASES)
     assert all(name in (out / "summary.md").read_text() for name in CASES)  # the sweep's table
