@@ -41,6 +41,12 @@ def cmd_check(args) -> int:
         f"dynamics check against mj_inverse (16 random states, both stances): "
         f"max relative error {worst:.2e}"
     )
+    from jaxwalk.simulate import sim_spec
+
+    _, notes = sim_spec(robot)  # refuses (RobotError, named) what cannot be simulated
+    print("simulation model (jaxwalk simulate, from the MJCF as shipped):")
+    for line in notes:
+        print(f"  {line}")
     return 0 if worst < 1e-8 else 1
 
 
@@ -381,7 +387,7 @@ def _simulate_case(args, case_dir: Path, out: Path) -> int:
         res["filmstrip_error"] = error
     res = {
         "case": case_dir.name,
-        "start": args.start if args.start is not None else run["summary"].get("best_index"),
+        "start": args.start if args.start is not None else run["summary"]["best_index"],
         "stride": cfg["stride"],
         "width": cfg["width"],
         "step_time": cfg["step_time"],

@@ -31,6 +31,7 @@ The energy actually spent is eq. 5 on the simulated joint torques and velocities
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from pathlib import Path
 from typing import Any
@@ -210,11 +211,11 @@ class Reference:
     @classmethod
     def from_plan(cls, robot: Robot, plan: dict, stride: float, width: float) -> Reference:
         """Task-space references of a best.npz-like plan, by MuJoCo C forward kinematics."""
-        m = robot.mj_model
+        m = control_model(robot)
         d = mujoco.MjData(m)
         qpos, qvel = np.asarray(plan["qpos"], float), np.asarray(plan["qvel"], float)
         k = len(qpos)
-        site = _site_of(robot, "right")
+        site = _site_of(m, "right")
         out = {n: [] for n in ("com", "cv", "sp", "sr", "sv", "pr", "pw")}
         jc = np.zeros((3, m.nv))
         jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
@@ -302,21 +303,133 @@ def _orthonormal(r: np.ndarray) -> np.ndarray:
     return u @ vt
 
 
-def _site_of(robot: Robot, side: str) -> int:
-    m = robot.mj_model
-    return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, robot.sole[side].name)
+def sole_site(side: str) -> str:
+    """The name of the sole-point site `sim_spec` gives every model: the spec's sole point,
+    whether the spec names a site or a body and offset."""
+    return f"jaxwalk_{side}_sole"
+
+
+def _site_of(m: mujoco.MjModel, side: str) -> int:
+    return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, sole_site(side))
 
 
 # --- the simulated robot ----------------------------------------------------------------------
 
+SOLE_THICKNESS = 0.005  # m, half height of a sole box added where a foot has no geom
+
+
+def sim_spec(robot: Robot) -> tuple[mujoco.MjSpec, list[str]]:
+    """The robot's MJCF made into a model `simulate` can walk, whatever the file ships.
+
+    Robot files are written for other controllers and scenes (MuJoCo Menagerie's give every geom
+    contype 0 and list contact pairs in a scene file, drive the joints with position servos, and
+    keep collision geoms in hidden groups), so the walk would fall without a word. Here:
+
+    - the actuators are replaced by one torque motor per leg joint (gear 1, no control or force
+      range: the controller clips its torques to the spec's limits), and the joints' actuator
+      force ranges are lifted, so MuJoCo never clamps the servo's damping part, which is joint
+      damping added back through the motor (`simulate`);
+    - only the feet touch the floor: the geoms of the sole bodies collide, every other geom
+      does not (no self-collision: the plan keeps knees and ankles apart, eq. 10), and a foot
+      without a geom gets a box over the spec's sole rectangle (massless); contact pairs and
+      excludes go;
+    - every joint that is not a leg joint (or the free joint) is held at its nominal angle
+      (the spec's ``[locked]`` table) by a joint equality constraint;
+    - each sole point gets a site (`sole_site`), every geom a visible group, and keyframes and
+      sensors (which name the old actuators) go.
+
+    Body, joint and dof numbering is the MJCF's, so qpos and qvel of a plan apply unchanged.
+    Returns (the spec, one line per change made, for ``jaxwalk check``).
+    """
+    spec = mujoco.MjSpec.from_file(str(robot.mjcf_path))
+    m0 = robot.mj_model
+    notes = []
+    for kind, items in (("actuator", spec.actuators), ("sensor", spec.sensors),
+                        ("keyframe", spec.keys), ("contact pair", spec.pairs),
+                        ("contact exclude", spec.excludes)):  # fmt: skip
+        items = list(items)
+        if items:
+            notes.append(f"{len(items)} {kind}(s) removed")
+        for item in items:
+            spec.delete(item)
+    leg = set(robot.leg_joints)
+    for name in robot.leg_joints:
+        j = spec.joint(name)
+        j.actfrclimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        a = spec.add_actuator()
+        a.name = f"jaxwalk_motor_{name}"
+        a.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        a.target = name
+        a.set_to_motor()
+        a.ctrllimited = a.forcelimited = mujoco.mjtLimited.mjLIMITED_FALSE
+    notes.append("12 torque motors on the leg joints, joint actuator force ranges lifted")
+    locked = 0
+    for j in spec.joints:
+        if j.name in leg or j.type == mujoco.mjtJoint.mjJNT_FREE:
+            continue
+        jid = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_JOINT, j.name)
+        if j.type not in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE) or jid < 0:
+            from jaxwalk.robot import RobotError
+
+            raise RobotError(
+                f"{robot.spec_path}: joint '{j.name or '(unnamed)'}' is not a leg joint and "
+                "cannot be held for the simulation (only named hinge and slide joints can)"
+            )
+        eq = spec.add_equality()
+        eq.type = mujoco.mjtEq.mjEQ_JOINT
+        eq.objtype = mujoco.mjtObj.mjOBJ_JOINT
+        eq.name1 = j.name
+        eq.data[:5] = [robot.locked_qpos[m0.jnt_qposadr[jid]], 0.0, 0.0, 0.0, 0.0]
+        locked += 1
+    if locked:
+        notes.append(f"{locked} locked joint(s) held at their nominal angles")
+    feet = {int(robot.sole[side].body): side for side in ("left", "right")}
+    foot_geoms = {side: 0 for side in feet.values()}
+    for g in spec.geoms:
+        bid = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_BODY, g.parent.name)
+        on_foot = bid in feet and g.type != mujoco.mjtGeom.mjGEOM_PLANE
+        g.contype = g.conaffinity = int(on_foot)
+        if on_foot:
+            foot_geoms[feet[bid]] += 1
+        g.group = min(g.group, 2)  # groups 3-5 are hidden by default
+    rear, front, hw = robot.sole_rect
+    for side in ("left", "right"):
+        pt = robot.sole[side]
+        body = spec.body(mujoco.mj_id2name(m0, mujoco.mjtObj.mjOBJ_BODY, pt.body))
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, np.asarray(pt.rot, float).reshape(9))
+        site = body.add_site()
+        site.name, site.pos, site.quat = sole_site(side), pt.offset, quat
+        if not foot_geoms[side]:
+            box = body.add_geom()
+            box.name = f"jaxwalk_{side}_sole_box"
+            box.type = mujoco.mjtGeom.mjGEOM_BOX
+            box.size = [(rear + front) / 2, hw, SOLE_THICKNESS]
+            box.pos = pt.offset + pt.rot @ np.array([(front - rear) / 2, 0.0, -SOLE_THICKNESS])
+            box.quat = quat
+            box.mass = 0.0
+            box.contype = box.conaffinity = 1
+            box.rgba = [0.3, 0.3, 0.35, 1.0]
+            notes.append(f"{side} foot has no geom: a sole box over the spec's rectangle added")
+        else:
+            notes.append(f"{side} foot: {foot_geoms[side]} geom(s) of its body touch the floor")
+    return spec, notes
+
+
+@functools.cache
+def control_model(robot: Robot) -> mujoco.MjModel:
+    """The controller's nominal model (and the reference's): `sim_spec` without model errors,
+    so that it has the sole sites whatever the spec names."""
+    return sim_spec(robot)[0].compile()
+
 
 def sim_model(robot: Robot, errors: ModelErrors, rng: np.random.Generator):
-    """The simulation model: the robot's MJCF plus a floor, perturbed by ``errors``.
+    """The simulation model: `sim_spec` plus a floor, perturbed by ``errors``.
 
     Returns:
         (mujoco.MjModel, {"mass_factor": (nbody,), "inertia_factor": (nbody,)}).
     """
-    spec = mujoco.MjSpec.from_file(str(robot.mjcf_path))
+    spec, _ = sim_spec(robot)
     floor = spec.worldbody.add_geom()
     floor.name = "jaxwalk_floor"
     floor.type = mujoco.mjtGeom.mjGEOM_PLANE
@@ -340,9 +453,6 @@ def sim_model(robot: Robot, errors: ModelErrors, rng: np.random.Generator):
     m.body_inertia[:] = m.body_inertia * inertia_f[:, None]
     mujoco.mj_setConst(m, mujoco.MjData(m))
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    # Actuators: plain torque inputs; limits are applied by the controller.
-    m.actuator_ctrllimited[:] = 0
-    m.actuator_forcelimited[:] = 0
     return m, {"mass_factor": mass_f, "inertia_factor": inertia_f}
 
 
@@ -449,7 +559,7 @@ class _Clik:
 
     def __init__(self, robot: Robot, qpos0: np.ndarray, site: dict, gain: float):
         self.robot, self.site, self.gain = robot, site, gain
-        self.model = robot.mj_model
+        self.model = control_model(robot)
         self.data = mujoco.MjData(self.model)
         self.data.qpos[:] = qpos0
         self.cols = np.concatenate([np.arange(6), robot.leg_dofs])
@@ -530,14 +640,10 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
     m.opt.timestep = dt
     d = mujoco.MjData(m)
     legq, legv = robot.leg_qpos, robot.leg_dofs
-    act = _actuator_of_dof(robot, m)
-    if (act < 0).any():
-        from jaxwalk.robot import RobotError
-
-        raise RobotError(f"{robot.mjcf_path}: every leg joint needs a motor actuator")
+    act = _actuator_of_dof(robot, m)  # sim_spec's motors, in leg order
     lo, hi = robot.torque_limit[:, 0], robot.torque_limit[:, 1]
     sole_geoms = {side: _geoms_of(m, robot.sole[side].body) for side in ("left", "right")}
-    site = {side: _site_of(robot, side) for side in ("left", "right")}
+    site = {side: _site_of(m, side) for side in ("left", "right")}
 
     elastic = e.joint_stiffness > 0
     armature = m.dof_armature[legv].copy()
