@@ -130,6 +130,11 @@ class Solver:
             Newton systems of the stiff rows need float64; the certificate is always float64.
         cost_samples: samples per step of the dense grid on which the exact cost is
             integrated (>= 200).
+        penalty_init: the augmented Lagrangian's first penalty (scaled rows: a violation of 1
+            weighs penalty_init / 2 against the cost in J). It decides more than the speed:
+            on the first 16 starts of the paper case (one batch), 9 reached the dominant
+            6.45 J minimum with 10 (the default, with which every committed result was made),
+            14 with 1.
     """
 
     max_evals: int = 1000
@@ -140,6 +145,7 @@ class Solver:
     comp_tol: float = 1e-4
     dtype: str = "float64"
     cost_samples: int = 401
+    penalty_init: float = 10.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -332,6 +338,7 @@ _SOLVER_RULES: dict[str, Check] = {
     "tol": _number(gt=0),
     "dtype": _choice(*DTYPES),
     "cost_samples": _integer(ge=200, note="problem.md: at least 200 samples per step"),
+    "penalty_init": _number(gt=0),
 }
 
 _CASE_RULES: dict[str, Check] = {

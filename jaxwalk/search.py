@@ -31,7 +31,7 @@ from jaxwalk.verify import verify_best
 def settings_of(case: CaseConfig) -> S.Settings:
     """The solver's settings for a case. The rows are scaled (problem.GROUPS) so that a scaled
     violation of FEAS_TOL is within the certificate's own-unit tolerance; the first penalty is
-    10 (a violation of 1 scaled unit weighs as much as the cost of a typical gait).
+    the case's ``solver.penalty_init``.
 
     Measured on the first start of the paper case (trace of 500 linearisations): BFGS pairs
     adding more than 1e3 of curvature are kinks of the rows, not the smooth remainder B models
@@ -47,7 +47,7 @@ def settings_of(case: CaseConfig) -> S.Settings:
         feas_tol=P.FEAS_TOL,
         stat_tol=c.stat_tol,
         comp_tol=c.comp_tol,
-        penalty_init=10.0,
+        penalty_init=c.penalty_init,
         violation_decrease=0.9,
         curvature_max=1e3,
         inner_pred=1e-6,

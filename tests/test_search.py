@@ -205,3 +205,15 @@ def test_warm_start_source_picks_the_nearest_converged_gait(tmp_path):
     assert name == "near"
     np.testing.assert_array_equal(ctrl[:, 0, 0], [1.0, 2.0])  # cheapest converged first
     assert warm_start_source(dataclasses.replace(me, warm_starts=0), tmp_path) == (None, None)
+
+
+def test_the_first_penalty_is_the_case_setting():
+    """Recorded in run.json's config.solver; a run.json without it (earlier runs) read back as
+    the 10 they were run with."""
+    assert search.settings_of(SMALL).penalty_init == 10.0
+    mine = dataclasses.replace(SMALL, solver=dataclasses.replace(SMALL.solver, penalty_init=1.0))
+    assert search.settings_of(mine).penalty_init == 1.0
+    d = mine.to_dict()
+    assert d["solver"]["penalty_init"] == 1.0
+    del d["solver"]["penalty_init"]
+    assert CaseConfig.from_dict(d).solver.penalty_init == 10.0
