@@ -278,14 +278,21 @@ def group_blocks(problem: Problem, ev: StepEval, tighten: dict | None = None) ->
         ],
         -1,
     )
-    rear, front, hw = rob.sole_rect
     mz = c.zmp_margin
     fzs = jnp.maximum(fz, 1.0)  # the friction cone keeps F_z > 0; guard the division
     zx, zy = -ev.moment[1] / fzs, ev.moment[0] / fzs
     out["zmp"] = jnp.stack(
-        [zx - (front - mz), (-rear + mz) - zx, zy - (hw - mz), -(hw - mz) - zy], -1
+        [_halfplane_row(nx, ny, b - mz, zx, zy) for nx, ny, b in rob.sole_halfplanes], -1
     )
     return out
+
+
+def _halfplane_row(nx: float, ny: float, b: float, zx, zy):
+    """nx zx + ny zy - b for constants nx, ny, b, without multiplications by 0 and +-1: the
+    rectangle's rows stay the plain differences they were, bit for bit."""
+    terms = [z if n == 1.0 else -z if n == -1.0 else n * z for n, z in ((nx, zx), (ny, zy)) if n]
+    row = terms[0] if len(terms) == 1 else terms[0] + terms[1]
+    return row - b
 
 
 def groups(problem: Problem, ev: StepEval, tighten: dict | None = None) -> dict:

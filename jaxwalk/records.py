@@ -59,7 +59,7 @@ class RobotRecord(TypedDict):
     speed_limit: NotRequired[list[Number]]
     torque_limit: NotRequired[list[list[Number]]]
     angle_limit: NotRequired[list[list[Number]]]
-    sole: NotRequired[dict[str, Number]]
+    sole: NotRequired[dict[str, Any]]  # rear, front, half_width (m); polygon [[x, y], ...]
 
 
 class IterationsRecord(TypedDict):

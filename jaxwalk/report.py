@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
-from matplotlib.patches import Rectangle
+from matplotlib.patches import Polygon
 from matplotlib.ticker import MaxNLocator
 
 from jaxwalk import io, records, tables
@@ -292,8 +292,9 @@ def com_zmp_figure(
         com: (K, 3) centre of mass, world (left sole frame), m.
         zmp: (K, 2) ZMP in the stance sole frame, m.
         stride, width: l and w, m.
-        sole: ``rear``, ``front``, ``half_width`` of the sole rectangle, m.
-        zmp_margin: the ZMP rectangle is the sole shrunk by this much on each side, m.
+        sole: ``rear``, ``front``, ``half_width`` of the sole rectangle, m, and ``polygon``
+            ([[x, y], ...], counter-clockwise) where the robot's sole is one.
+        zmp_margin: the ZMP region is the sole shrunk by this much on each side, m.
         title: prefix of the title (the case name).
     """
     t = np.asarray(t, float)
@@ -303,25 +304,23 @@ def com_zmp_figure(
     mark_zmp = np.stack([np.interp(marks, t, zmp[:, i]) for i in range(2)], axis=-1)
     rear, front, half = float(sole["rear"]), float(sole["front"]), float(sole["half_width"])
     m = float(zmp_margin)
+    outline = np.asarray(
+        sole.get("polygon") or [[-rear, -half], [front, -half], [front, half], [-rear, half]], float
+    )
     outlines = {
-        "sole (support polygon)": (np.array([[-rear, -half], [front, half]]), "red", "--"),
-        f"ZMP constraint (sole less {1000 * m:.0f} mm)": (
-            np.array([[-rear + m, -half + m], [front - m, half - m]]),
-            "green",
-            "-",
-        ),
+        "sole (support polygon)": (outline, "red", "--"),
+        f"ZMP constraint (sole less {1000 * m:.0f} mm)": (_shrunk(outline, m), "green", "-"),
     }
 
     fig = Figure(figsize=(9, 7.5))
     top, bottom = fig.subplots(2, 1, height_ratios=[2.2, 1])
     for k in range(3):
         first = k == 0
-        for label, (box, color, ls) in outlines.items():
-            lo, hi = np.sort(_step_map(box, k, stride, width), axis=0)
+        for label, (poly, color, ls) in outlines.items():
             top.add_patch(
-                Rectangle(
-                    tuple(lo),
-                    *(hi - lo),
+                Polygon(
+                    _step_map(poly, k, stride, width),
+                    closed=True,
                     fill=False,
                     ec=color,
                     ls=ls,
@@ -371,6 +370,18 @@ def com_zmp_figure(
     bottom.grid(alpha=0.3)
     fig.set_layout_engine("constrained")
     return fig
+
+
+def _shrunk(polygon: np.ndarray, margin: float) -> np.ndarray:
+    """A convex counter-clockwise polygon (V, 2) with every edge moved inwards by `margin`: its
+    vertices are where neighbouring moved edges meet (the ZMP constraint's region)."""
+    edge = np.roll(polygon, -1, axis=0) - polygon
+    n = np.stack([edge[:, 1], -edge[:, 0]], -1) / np.linalg.norm(edge, axis=1)[:, None]
+    b = np.sum(n * polygon, axis=1) - margin
+    prev = np.roll(np.arange(len(polygon)), 1)
+    return np.array(
+        [np.linalg.solve(np.stack([n[j], n[i]]), [b[j], b[i]]) for i, j in enumerate(prev)]
+    )
 
 
 # --- summary.md ---------------------------------------------------------------------------

@@ -54,7 +54,11 @@ class Robot:
       mirror_sign: (12,) +-1, sign flip under left/right mirroring (eq. 19).
       angle_limit: (12, 2) rad. speed_limit: (12,) rad/s. torque_limit: (12, 2) N m.
       sole: {"left": Point, "right": Point}, the sole point and frame of each foot.
-      sole_rect: (rear, front, half_width) m, the sole rectangle relative to the sole point.
+      sole_rect: (rear, front, half_width) m, the sole rectangle relative to the sole point
+        (the bounding box of the sole polygon where the spec gives one): the footprints of the
+        virtual floor, the capture-point ZMP, the report's outlines.
+      sole_polygon: (V, 2) m, the spec's sole polygon (convex hull, counter-clockwise) in the
+        sole frame, or None where the spec gives the rectangle.
       collision: {"left_knee", "right_knee", "left_ankle", "right_ankle"} -> Point.
       locked_qpos: (nq,) nominal whole-model qpos for joints that are not leg joints.
       mass: total mass, kg. root_body: the free-joint body id.
@@ -75,14 +79,33 @@ class Robot:
     torque_limit: np.ndarray
     sole: dict
     sole_rect: tuple
+    sole_polygon: np.ndarray | None
     collision: dict
     locked_qpos: np.ndarray
     mass: float
     root_body: int
 
     @property
+    def sole_halfplanes(self) -> np.ndarray:
+        """(E, 3) the support region as half-planes (n_x, n_y, b): n . z <= b for a point z of
+        the sole frame's xy plane, n a unit outward normal. The rectangle's in the order front,
+        rear, left, right; a polygon's edge by edge."""
+        if self.sole_polygon is None:
+            rear, front, hw = self.sole_rect
+            return np.array([[1.0, 0.0, front], [-1.0, 0.0, rear], [0.0, 1.0, hw], [0.0, -1.0, hw]])
+        v = self.sole_polygon
+        edge = np.roll(v, -1, axis=0) - v
+        n = np.stack([edge[:, 1], -edge[:, 0]], -1) / np.linalg.norm(edge, axis=1)[:, None]
+        return np.concatenate([n, np.sum(n * v, axis=1, keepdims=True)], axis=1)
+
+    @property
     def sole_corners(self) -> np.ndarray:
-        """(8, 3) sole outline points in the sole frame: 4 corners then 4 edge midpoints."""
+        """Sole outline points in the sole frame, (2V, 3): the corners then the edge midpoints
+        (the rectangle: 4 corners, then the rear, front, right and left midpoints)."""
+        if self.sole_polygon is not None:
+            v = self.sole_polygon
+            mids = 0.5 * (v + np.roll(v, -1, axis=0))
+            return np.concatenate([np.c_[v, np.zeros(len(v))], np.c_[mids, np.zeros(len(v))]])
         rear, front, hw = self.sole_rect
         xs, ys = (-rear, front), (-hw, hw)
         corners = [(x, y, 0.0) for x in xs for y in ys]
@@ -166,7 +189,7 @@ def _get(table, key, file, where, typ=None):
 
 _SPEC_KEYS = {"mjcf", "legs", "sole", "collision", "locked", "limits"}
 _LEG_KEYS = {"left", "right", "mirror_flip", "speed_limit"}
-_SOLE_KEYS = {"left", "right", "rear", "front", "half_width"}
+_SOLE_KEYS = {"left", "right", "rear", "front", "half_width", "polygon"}
 _COLLISION_KEYS = {"left_knee", "right_knee", "left_ankle", "right_ankle"}
 
 
@@ -187,7 +210,7 @@ def load_robot(name_or_path="biped12") -> Robot:
     root = int(model.jnt_bodyid[0])
     names, jids, flip, speed = _leg_joints(spec, file, mjcf, model)
     angle, torque = _limits(spec, file, model, names, jids)
-    sole, rect, collision = _sole_and_collision(spec, file, model)
+    sole, rect, polygon, collision = _sole_and_collision(spec, file, model)
     qpos0 = _locked_qpos(spec, file, model, jids)
     _check_chains(file, model, root, jids, sole)
     with contextlib.redirect_stdout(io.StringIO()):  # MJX prints that its optional Warp
@@ -209,6 +232,7 @@ def load_robot(name_or_path="biped12") -> Robot:
         torque_limit=torque,
         sole=sole,
         sole_rect=rect,
+        sole_polygon=polygon,
         collision=collision,
         locked_qpos=qpos0,
         mass=float(model.body_subtreemass[root]),
@@ -307,25 +331,77 @@ def _limits(spec, file: Path, model, names, jids):
 
 
 def _sole_and_collision(spec, file: Path, model):
-    """(the sole sites per side, the sole rectangle (rear, front, half_width), the
-    self-collision points)."""
+    """(the sole sites per side, the sole rectangle (rear, front, half_width), the sole
+    polygon or None, the self-collision points)."""
     sole_t = _get(spec, "sole", file, "", dict)
     _check_keys(sole_t, _SOLE_KEYS, file, "sole.")
     sole = {s: _point(model, _get(sole_t, s, file, "sole."), f"sole.{s}", file) for s in SIDES}
-    rect = tuple(
-        float(_get(sole_t, k, file, "sole.", (int, float))) for k in ("rear", "front", "half_width")
-    )
-    if min(rect) < 0 or rect[2] == 0 or rect[0] + rect[1] <= 0:
-        raise RobotError(
-            f"{file}: sole.rear, sole.front, sole.half_width must describe a rectangle"
+    polygon = None
+    if "polygon" in sole_t:
+        given = [k for k in ("rear", "front", "half_width") if k in sole_t]
+        if given:
+            raise RobotError(
+                f"{file}: key 'sole.polygon' and 'sole.{given[0]}': give the sole as a polygon "
+                "or as rear, front, half_width, not both"
+            )
+        polygon = _convex_hull(sole_t["polygon"], file)
+        rect = (-float(polygon[:, 0].min()), float(polygon[:, 0].max()),
+                float(np.abs(polygon[:, 1]).max()))  # fmt: skip
+    else:
+        rect = tuple(
+            float(_get(sole_t, k, file, "sole.", (int, float)))
+            for k in ("rear", "front", "half_width")
         )
+        if min(rect) < 0 or rect[2] == 0 or rect[0] + rect[1] <= 0:
+            raise RobotError(
+                f"{file}: sole.rear, sole.front, sole.half_width must describe a rectangle"
+            )
     coll_t = _get(spec, "collision", file, "", dict)
     _check_keys(coll_t, _COLLISION_KEYS, file, "collision.")
     collision = {
         k: _point(model, _get(coll_t, k, file, "collision."), f"collision.{k}", file)
         for k in sorted(_COLLISION_KEYS)
     }
-    return sole, rect, collision
+    return sole, rect, polygon, collision
+
+
+def _turn(a, b, c) -> float:
+    """The z of (b - a) x (c - a): > 0 where a, b, c turn counter-clockwise."""
+    return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+
+
+def _convex_hull(points, file: Path) -> np.ndarray:
+    """The convex hull (V, 2), counter-clockwise, of the spec's sole.polygon (monotone chain);
+    RobotError unless it is a list of [x, y] pairs enclosing an area with the sole point."""
+    ok = isinstance(points, list) and all(
+        isinstance(p, list) and len(p) == 2 and all(
+            isinstance(c, (int, float)) and not isinstance(c, bool) for c in p)
+        for p in points
+    )  # fmt: skip
+    if not ok or len(points) < 3:
+        raise RobotError(
+            f"{file}: key 'sole.polygon' must be a list of at least 3 [x, y] points (m, sole frame)"
+        )
+    pts = sorted({(float(x), float(y)) for x, y in points})
+
+    def chain(seq):
+        out = []
+        for p in seq:
+            while len(out) >= 2 and _turn(out[-2], out[-1], p) <= 1e-15:
+                out.pop()
+            out.append(p)
+        return out[:-1]
+
+    hull = np.array(chain(pts) + chain(pts[::-1]))
+    if len(hull) < 3:
+        raise RobotError(f"{file}: key 'sole.polygon': the points are collinear (no area)")
+    edge = np.roll(hull, -1, axis=0) - hull
+    inside = edge[:, 0] * (0.0 - hull[:, 1]) - edge[:, 1] * (0.0 - hull[:, 0])  # cross(e, -v)
+    if (inside <= 0).any():
+        raise RobotError(
+            f"{file}: key 'sole.polygon': the sole point (0, 0) must lie inside the polygon"
+        )
+    return hull
 
 
 def _locked_qpos(spec, file: Path, model, jids) -> np.ndarray:

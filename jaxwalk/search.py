@@ -674,7 +674,10 @@ def _run_record(case: CaseConfig, robot, r: SearchResult, summary: dict, *, wall
             "speed_limit": robot.speed_limit.tolist(),
             "torque_limit": robot.torque_limit.tolist(),
             "angle_limit": robot.angle_limit.tolist(),
-            "sole": dict(zip(("rear", "front", "half_width"), robot.sole_rect)),
+            "sole": {
+                **dict(zip(("rear", "front", "half_width"), robot.sole_rect)),
+                **({} if robot.sole_polygon is None else {"polygon": robot.sole_polygon.tolist()}),
+            },
         },
         "timing": {
             "wall_s": wall,

@@ -331,8 +331,8 @@ def sim_spec(robot: Robot) -> tuple[mujoco.MjSpec, list[str]]:
       damping added back through the motor (`simulate`);
     - only the feet touch the floor: the geoms of the sole bodies collide, every other geom
       does not (no self-collision: the plan keeps knees and ankles apart, eq. 10), and a foot
-      without a geom gets a box over the spec's sole rectangle (massless); contact pairs and
-      excludes go;
+      without a geom gets a massless box over the spec's sole rectangle (a prism over its sole
+      polygon); contact pairs and excludes go;
     - every joint that is not a leg joint (or the free joint) is held at its nominal angle
       (the spec's ``[locked]`` table) by a joint equality constraint;
     - each sole point gets a site (`sole_site`), every geom a visible group, and keyframes and
@@ -403,14 +403,26 @@ def sim_spec(robot: Robot) -> tuple[mujoco.MjSpec, list[str]]:
         if not foot_geoms[side]:
             box = body.add_geom()
             box.name = f"jaxwalk_{side}_sole_box"
-            box.type = mujoco.mjtGeom.mjGEOM_BOX
-            box.size = [(rear + front) / 2, hw, SOLE_THICKNESS]
-            box.pos = pt.offset + pt.rot @ np.array([(front - rear) / 2, 0.0, -SOLE_THICKNESS])
+            if robot.sole_polygon is None:
+                box.type = mujoco.mjtGeom.mjGEOM_BOX
+                box.size = [(rear + front) / 2, hw, SOLE_THICKNESS]
+                box.pos = pt.offset + pt.rot @ np.array([(front - rear) / 2, 0.0, -SOLE_THICKNESS])
+                what = "a sole box over the spec's rectangle"
+            else:  # a prism over the polygon, its bottom face on the sole plane
+                mesh = spec.add_mesh()
+                mesh.name = f"jaxwalk_{side}_sole_prism"
+                v = robot.sole_polygon
+                z = np.zeros(len(v))
+                mesh.uservert = np.concatenate(
+                    [np.c_[v, z], np.c_[v, z - 2 * SOLE_THICKNESS]]
+                ).ravel()
+                box.type, box.meshname, box.pos = mujoco.mjtGeom.mjGEOM_MESH, mesh.name, pt.offset
+                what = "a sole prism over the spec's polygon"
             box.quat = quat
             box.mass = 0.0
             box.contype = box.conaffinity = 1
             box.rgba = [0.3, 0.3, 0.35, 1.0]
-            notes.append(f"{side} foot has no geom: a sole box over the spec's rectangle added")
+            notes.append(f"{side} foot has no geom: {what} added")
         else:
             notes.append(f"{side} foot: {foot_geoms[side]} geom(s) of its body touch the floor")
     return spec, notes

@@ -44,14 +44,9 @@ def constraint_check(
     tlo, thi = robot.torque_limit.T
     f, t = wrench[:, :3], wrench[:, 3:]
     shear = np.hypot(f[:, 0], f[:, 1])
-    rear, front, hw = robot.sole_rect
     zx, zy = -t[:, 1] / f[:, 2], t[:, 0] / f[:, 2]
-    zmp = np.max(
-        np.stack(
-            [zx - (front - zmp_margin), (-rear + zmp_margin) - zx, np.abs(zy) - (hw - zmp_margin)]
-        ),
-        0,
-    )
+    h = robot.sole_halfplanes  # n . z <= b - margin, every edge of the sole
+    zmp = np.max(h[:, 0] * zx[:, None] + h[:, 1] * zy[:, None] - (h[:, 2] - zmp_margin), 1)
     dist_k, dist_a = [], []
     for i in range(len(q)):
         d.qpos[:] = best["qpos"][i]
