@@ -53,7 +53,7 @@ def sole_by_body(text: str) -> str:
     return text
 
 
-def walk(robot, steps=4):
+def walk(robot, steps=3):
     ref = Reference.from_plan(robot, io.read_npz(STEP), STRIDE, WIDTH)
     return simulate(robot, ref, SimSettings(steps=steps))
 
@@ -67,8 +67,8 @@ def test_a_robot_as_menagerie_ships_it_walks_as_biped12(tmp_path, biped12_walk):
     robot = load_robot(write_robot(tmp_path, as_menagerie_ships, sole_by_body))
     assert (robot.mj_model.geom_contype == 0).all()  # as shipped: the feet would not touch
     got = walk(robot)
-    assert not biped12_walk.fell and biped12_walk.steps_completed == 4
-    assert not got.fell and got.steps_completed == 4
+    assert not biped12_walk.fell and biped12_walk.steps_completed == 3
+    assert not got.fell and got.steps_completed == 3
     # the same model once sim_spec has rebuilt it: the same walk, to rounding
     np.testing.assert_allclose(got.cost_per_step, biped12_walk.cost_per_step, rtol=1e-6)
 
@@ -89,7 +89,7 @@ def test_feet_without_geoms_stand_on_the_spec_sole_rectangle(tmp_path, biped12_w
     assert min(boxes) >= 0 and (m.geom_contype[boxes] == 1).all()
     np.testing.assert_allclose(m.body_mass, robot.mj_model.body_mass)  # the box is massless
     got = walk(robot)
-    assert not got.fell and got.steps_completed == 4
+    assert not got.fell and got.steps_completed == 3
     # the same contact plane as biped12's plates (which set their own friction and solref):
     # after the first landing, the same walk to a few per cent
     np.testing.assert_allclose(

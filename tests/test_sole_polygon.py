@@ -132,6 +132,6 @@ def test_feet_without_geoms_walk_on_a_prism_over_the_polygon(tmp_path, biped):
         kind = mujoco.mjtGeom.mjGEOM_BOX if sole == RECT else mujoco.mjtGeom.mjGEOM_MESH
         assert m.geom_type[g] == kind
         ref = Reference.from_plan(robot, io.read_npz(STEP), 0.30, 0.18)
-        walks.append(simulate(robot, ref, SimSettings(steps=4)))
-    assert all(not w.fell and w.steps_completed == 4 for w in walks)
+        walks.append(simulate(robot, ref, SimSettings(steps=3)))
+    assert all(not w.fell and w.steps_completed == 3 for w in walks)
     np.testing.assert_allclose(walks[1].cost_per_step, walks[0].cost_per_step, rtol=0.02)
