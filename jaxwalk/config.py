@@ -131,10 +131,13 @@ class Solver:
         cost_samples: samples per step of the dense grid on which the exact cost is
             integrated (>= 200).
         penalty_init: the augmented Lagrangian's first penalty (scaled rows: a violation of 1
-            weighs penalty_init / 2 against the cost in J). It decides more than the speed:
-            on the first 16 starts of the paper case (one batch), 9 reached the dominant
-            6.45 J minimum with 10 (the default, with which every committed result was made),
-            14 with 1.
+            weighs penalty_init / 2 against the cost in J). It decides which minimum a start
+            reaches: a small first penalty lets the cost shape the early path before the
+            penalty grows to the feasibility it needs. On the first 64 starts of the paper case
+            (results/bench/penalty.md) 0.1 certified 64 with 63 in the 6.38-6.46 J minima and
+            none in the 11-14 J ones, where 10 certified 63 with 43 and 14; it takes about
+            50 % more linearisations per start. Runs made before this setting was recorded
+            used 10 (`LEGACY_PENALTY_INIT`).
     """
 
     max_evals: int = 1000
@@ -145,7 +148,12 @@ class Solver:
     comp_tol: float = 1e-4
     dtype: str = "float64"
     cost_samples: int = 401
-    penalty_init: float = 10.0
+    penalty_init: float = 0.1
+
+
+LEGACY_PENALTY_INIT = 10.0
+"""The first penalty of every run whose run.json has no ``solver.penalty_init`` (before commit
+db174d5 it was fixed at 10): `CaseConfig.from_dict` reads such a record as what it ran."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -201,7 +209,8 @@ class CaseConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], *, source: str = "config") -> CaseConfig:
         """Rebuild a case from ``to_dict()`` output (e.g. run.json's ``config``), checked as a
-        sweep file would be. Missing keys take their defaults.
+        sweep file would be. Missing keys take their defaults, except a ``solver`` table
+        without ``penalty_init``, which is an older run's: `LEGACY_PENALTY_INIT`.
 
         Args:
             d: mapping as written by ``to_dict``.
@@ -213,6 +222,8 @@ class CaseConfig:
         d = dict(d)
         if "name" not in d:
             raise ConfigError(f"{source}: missing required key 'name'")
+        if isinstance(d.get("solver"), Mapping) and "penalty_init" not in d["solver"]:
+            d["solver"] = {**d["solver"], "penalty_init": LEGACY_PENALTY_INIT}
         name = _check_value(_CASE_RULES, "name", d.pop("name"), source)
         return _build(name, _parse_table(d, f"{source}: case '{name}'"))
 

@@ -18,7 +18,9 @@ SMALL = CaseConfig(
     n_via=16,
     n_starts=4,
     seed=3,
-    solver=Solver(max_evals=150, cost_samples=201),
+    # a budget of 150 linearisations: the first penalty of 10 makes the starts feasible within
+    # it; the default 0.1 lets the cost lead for longer and needs more (config.Solver)
+    solver=Solver(max_evals=150, cost_samples=201, penalty_init=10.0),
 )
 
 
@@ -208,12 +210,14 @@ def test_warm_start_source_picks_the_nearest_converged_gait(tmp_path):
 
 
 def test_the_first_penalty_is_the_case_setting():
-    """Recorded in run.json's config.solver; a run.json without it (earlier runs) read back as
+    """Recorded in run.json's config.solver; a run.json without it (earlier runs) reads back as
     the 10 they were run with."""
-    assert search.settings_of(SMALL).penalty_init == 10.0
+    assert search.settings_of(CaseConfig(name="x")).penalty_init == 0.1
     mine = dataclasses.replace(SMALL, solver=dataclasses.replace(SMALL.solver, penalty_init=1.0))
     assert search.settings_of(mine).penalty_init == 1.0
     d = mine.to_dict()
     assert d["solver"]["penalty_init"] == 1.0
+    assert CaseConfig.from_dict(d).solver.penalty_init == 1.0
     del d["solver"]["penalty_init"]
     assert CaseConfig.from_dict(d).solver.penalty_init == 10.0
+    assert CaseConfig.from_dict({"name": "x"}).solver.penalty_init == 0.1  # no record: default
