@@ -475,7 +475,7 @@ def _stabiliser_reference(case_dir: str, plan_name: str):
     if plan_name == "baseline":
         plan = io.read_npz(Path(case_dir) / "baseline_plan.npz", io.BEST_KEYS)
     cfg = run["config"]
-    robot = load_robot(cfg.get("robot", "biped12"))
+    robot = load_robot(cfg["robot"])  # run.json checked by load_plan (records.RunRecord)
     return robot, S.Reference.from_plan(robot, plan, cfg["stride"], cfg["width"])
 
 

@@ -375,9 +375,10 @@ def com_zmp_figure(
 def _shrunk(polygon: np.ndarray, margin: float) -> np.ndarray:
     """A convex counter-clockwise polygon (V, 2) with every edge moved inwards by `margin`: its
     vertices are where neighbouring moved edges meet (the ZMP constraint's region)."""
-    edge = np.roll(polygon, -1, axis=0) - polygon
-    n = np.stack([edge[:, 1], -edge[:, 0]], -1) / np.linalg.norm(edge, axis=1)[:, None]
-    b = np.sum(n * polygon, axis=1) - margin
+    from jaxwalk.robot import halfplanes  # numpy only; robot imports mujoco, not jax
+
+    h = halfplanes(polygon)
+    n, b = h[:, :2], h[:, 2] - margin
     prev = np.roll(np.arange(len(polygon)), 1)
     return np.array(
         [np.linalg.solve(np.stack([n[j], n[i]]), [b[j], b[i]]) for i, j in enumerate(prev)]
@@ -999,7 +1000,7 @@ def _sibling_convergence(folder: Path, cfg: Mapping[str, Any]) -> dict[str, dict
         if other == folder or not (other / "run.json").is_file():
             continue
         o = records.read_run(other)
-        c = o.get("config", {})
+        c = o["config"]
         if all(c.get(k) == cfg.get(k) for k in SAME_GAIT) and c.get("init") != cfg.get("init"):
             for s, v in (_get(o, "summary.convergence") or {}).items():
                 out[f"{s} (case {other.name})"] = v

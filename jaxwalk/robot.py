@@ -93,10 +93,7 @@ class Robot:
         if self.sole_polygon is None:
             rear, front, hw = self.sole_rect
             return np.array([[1.0, 0.0, front], [-1.0, 0.0, rear], [0.0, 1.0, hw], [0.0, -1.0, hw]])
-        v = self.sole_polygon
-        edge = np.roll(v, -1, axis=0) - v
-        n = np.stack([edge[:, 1], -edge[:, 0]], -1) / np.linalg.norm(edge, axis=1)[:, None]
-        return np.concatenate([n, np.sum(n * v, axis=1, keepdims=True)], axis=1)
+        return halfplanes(self.sole_polygon)
 
     @property
     def sole_corners(self) -> np.ndarray:
@@ -365,6 +362,14 @@ def _sole_and_collision(spec, file: Path, model):
     return sole, rect, polygon, collision
 
 
+def halfplanes(polygon: np.ndarray) -> np.ndarray:
+    """(V, 3) the edges of a convex counter-clockwise polygon (V, 2) as half-planes
+    (n_x, n_y, b), n the unit outward normal: the polygon is n . z <= b for every edge."""
+    edge = np.roll(polygon, -1, axis=0) - polygon
+    n = np.stack([edge[:, 1], -edge[:, 0]], -1) / np.linalg.norm(edge, axis=1)[:, None]
+    return np.concatenate([n, np.sum(n * polygon, axis=1, keepdims=True)], axis=1)
+
+
 def _turn(a, b, c) -> float:
     """The z of (b - a) x (c - a): > 0 where a, b, c turn counter-clockwise."""
     return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
@@ -395,9 +400,7 @@ def _convex_hull(points, file: Path) -> np.ndarray:
     hull = np.array(chain(pts) + chain(pts[::-1]))
     if len(hull) < 3:
         raise RobotError(f"{file}: key 'sole.polygon': the points are collinear (no area)")
-    edge = np.roll(hull, -1, axis=0) - hull
-    inside = edge[:, 0] * (0.0 - hull[:, 1]) - edge[:, 1] * (0.0 - hull[:, 0])  # cross(e, -v)
-    if (inside <= 0).any():
+    if (halfplanes(hull)[:, 2] <= 0).any():  # (0, 0) not strictly inside every edge
         raise RobotError(
             f"{file}: key 'sole.polygon': the sole point (0, 0) must lie inside the polygon"
         )
