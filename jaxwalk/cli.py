@@ -206,6 +206,11 @@ def _load_case(cmd: str, case_dir: Path):
 
     plan, run = load_plan(case_dir)  # run.json checked against records.RunRecord
     cfg = run["config"]
+    if not cfg.get("periodic", True):
+        raise InputError(
+            f"{case_dir / 'run.json'}: key 'config.periodic' is false: {cmd} repeats a periodic"
+            " step, and this case is a fixed-configuration step (one step between given states)"
+        )
     if not run["summary"]["n_converged"]:
         print(
             f"jaxwalk {cmd}: {case_dir}: warning: no start converged; best.npz is the least"
@@ -511,6 +516,33 @@ def _command(sub, name: str, summary: str, example: str, fn):
     return c
 
 
+def cmd_startstop(args) -> int:
+    """Write the sweep file of a periodic case's start and stop steps (jaxwalk.transitions)."""
+    from jaxwalk import io
+    from jaxwalk.transitions import start_stop_sweep
+
+    case_dir = Path(args.case_dir)
+    out = Path(args.out) if args.out else case_dir / "startstop.toml"
+    if out.is_dir():
+        raise InputError(f"{out}: is a folder; --out names the sweep file to write")
+    text = start_stop_sweep(case_dir)
+    setup_jax(x64=True)
+    from jaxwalk.config import load_sweep
+    from jaxwalk.search import prepare
+
+    tmp = out.with_name(out.name + ".check")
+    io.write_text(tmp, text)
+    try:  # the boundary states checked as a sweep would check them, before the file exists
+        for case in load_sweep(tmp):
+            prepare(case, out)
+    finally:
+        tmp.unlink()
+    io.write_text(out, text)
+    print(f"wrote {out}: the start and stop steps of {case_dir}; search them with")
+    print(f"  jaxwalk sweep {out} --out OUT")
+    return 0
+
+
 def main(argv=None) -> int:
     # Offscreen rendering (simulate's and baseline's filmstrips): MuJoCo picks its GL backend
     # when it is first imported, and building the parser imports it (the stabiliser's default
@@ -649,6 +681,19 @@ def main(argv=None) -> int:
     )
     b.add_argument(
         "--pool", type=int, default=64, help="search: lanes of the batched solve (refilled)"
+    )
+    ss = _command(
+        sub,
+        "startstop",
+        "write the sweep file of a periodic case's start step (from standing, the right sole "
+        "beside the left, into the gait) and stop step (out of it, to standing): "
+        "fixed-configuration steps searched by jaxwalk sweep",
+        "jaxwalk startstop results/paper/paper --out sweeps/paper_startstop.toml",
+        cmd_startstop,
+    )
+    ss.add_argument("case_dir", metavar="CASE_DIR", help="a periodic case folder (jaxwalk sweep)")
+    ss.add_argument(
+        "--out", default=None, help="the sweep file to write (default: CASE_DIR/startstop.toml)"
     )
     c = _command(
         sub,

@@ -38,6 +38,21 @@ A ``[study]`` table names what the sweep's cases are for, so that ``jaxwalk swee
 ``jaxwalk report`` also write the study's own files (``kind = "np_study"`` or ``"library"``).
 
 TOML has no null: leave ``knee_range`` out to use the model's knee limits.
+
+A fixed-configuration step (``periodic = false``, the paper's section IV-B) gives its boundary
+states in ``[case.start_state]`` and ``[case.end_state]`` (`BoundaryState`): joint angles ``q``
+(leave it out and the search chooses them), rates ``qd`` and accelerations ``qdd`` (zero by
+default), and where the swing sole stands, ``swing_x``::
+
+    [[case]]
+    name = "start"
+    periodic = false
+    [case.start_state]       # standing: angles free, at rest, feet side by side
+    swing_x = 0.0
+    [case.end_state]         # the periodic gait's state at t_f
+    q = [0.0, 0.1, ...]      # 12 angles, robot.leg_joints order, rad
+    qd = [...]
+    swing_x = 0.3
 """
 
 from __future__ import annotations
@@ -151,6 +166,29 @@ class Solver:
     penalty_init: float = 0.1
 
 
+@dataclasses.dataclass(frozen=True)
+class BoundaryState:
+    """A fixed-configuration step's state at t = 0 (``start_state``) or t_f (``end_state``).
+
+    Three control points per joint follow from (q, qd, qdd) at each boundary (IV-B); where ``q``
+    is left free, two follow from (qd, qdd) and the angles are decision variables, started from
+    inverse kinematics of a random pelvis pose as in the periodic search.
+
+    Attributes:
+        q: 12 joint angles, rad, ``robot.leg_joints`` order (left leg, then right), or ``None``:
+            chosen by the search, with the swing sole flat on its footprint.
+        qd: 12 joint rates, rad/s.
+        qdd: 12 joint accelerations, rad/s^2.
+        swing_x: x of the swing sole point on its footprint, m (at y = -width); ``None``:
+            -stride at the start, +stride at the end, as in the periodic step.
+    """
+
+    q: tuple[float, ...] | None = None
+    qd: tuple[float, ...] = (0.0,) * 12
+    qdd: tuple[float, ...] = (0.0,) * 12
+    swing_x: float | None = None
+
+
 LEGACY_PENALTY_INIT = 10.0
 """The first penalty of every run whose run.json has no ``solver.penalty_init`` (before commit
 db174d5 it was fixed at 10): `CaseConfig.from_dict` reads such a record as what it ran."""
@@ -171,12 +209,15 @@ class CaseConfig:
         n_starts: starts of the global search (>= 1).
         seed: seed of the random start configurations.
         init: initial-guess strategy, one of ``INIT_STRATEGIES``.
-        periodic: periodic gait (eq. 19); ``False`` fixes start and end configurations.
+        periodic: periodic gait (eq. 19); ``False``: a step between the given boundary states
+            (``start_state``, ``end_state``).
         warm_starts: this many of the ``n_starts`` starts are taken from the best converged
             solutions of the nearest complete case of the same sweep folder that differs only in
             gait (stride, width, step time); 0: all starts random.
         constraints: constraint settings.
         solver: solver settings.
+        start_state: the state at t = 0 of a fixed-configuration step (``periodic = false``).
+        end_state: its state at t_f.
     """
 
     name: str
@@ -193,6 +234,13 @@ class CaseConfig:
     warm_starts: int = 0
     constraints: Constraints = Constraints()
     solver: Solver = Solver()
+    start_state: BoundaryState = BoundaryState()
+    end_state: BoundaryState = BoundaryState()
+
+    def swing_x(self) -> tuple[float, float]:
+        """x of the swing sole point at t = 0 and t_f, m."""
+        a, b = self.start_state.swing_x, self.end_state.swing_x
+        return (-self.stride if a is None else a, self.stride if b is None else b)
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved config as JSON-able data (``config`` in run.json).
@@ -204,6 +252,11 @@ class CaseConfig:
         knee_range = d["constraints"]["knee_range"]
         if knee_range is not None:
             d["constraints"]["knee_range"] = list(knee_range)
+        if self.periodic:  # a periodic step has no boundary states: its records stay as they were
+            del d["start_state"], d["end_state"]
+        else:
+            for b in ("start_state", "end_state"):
+                d[b] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in d[b].items()}
         return d
 
     @classmethod
@@ -225,7 +278,8 @@ class CaseConfig:
         if isinstance(d.get("solver"), Mapping) and "penalty_init" not in d["solver"]:
             d["solver"] = {**d["solver"], "penalty_init": LEGACY_PENALTY_INIT}
         name = _check_value(_CASE_RULES, "name", d.pop("name"), source)
-        return _build(name, _parse_table(d, f"{source}: case '{name}'"))
+        where = f"{source}: case '{name}'"
+        return _check_case(_build(name, _parse_table(d, where)), set(d), where)
 
 
 # --- checkers: each takes a raw TOML value, returns it normalised or raises _Bad -------------
@@ -326,6 +380,35 @@ def _knee_range(v: Any) -> tuple[float, float] | None:
     return (lo, hi)
 
 
+def _joint_vector(v: Any) -> tuple[float, ...]:
+    if not (
+        isinstance(v, (list, tuple))
+        and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+        and all(math.isfinite(x) for x in v)
+    ):
+        raise _Bad(f"must be a list of 12 finite numbers (robot.leg_joints order), got {_show(v)}")
+    if len(v) != 12:
+        raise _Bad(
+            f"must have 12 entries, one per leg joint (robot.leg_joints order), got {len(v)}"
+        )
+    return tuple(float(x) for x in v)
+
+
+def _free_or_joints(v: Any) -> tuple[float, ...] | None:
+    return None if v is None else _joint_vector(v)  # None only from to_dict() data
+
+
+def _optional_number(v: Any) -> float | None:
+    return None if v is None else _number()(v)
+
+
+_BOUNDARY_RULES: dict[str, Check] = {
+    "q": _free_or_joints,
+    "qd": _joint_vector,
+    "qdd": _joint_vector,
+    "swing_x": _optional_number,
+}
+
 _CONSTRAINT_RULES: dict[str, Check] = {
     "knee_distance": _number(ge=0),
     "ankle_distance": _number(ge=0),
@@ -394,6 +477,8 @@ _GRID_KEYS = (
 _TABLES: dict[str, tuple[type, dict[str, Check]]] = {
     "constraints": (Constraints, _CONSTRAINT_RULES),
     "solver": (Solver, _SOLVER_RULES),
+    "start_state": (BoundaryState, _BOUNDARY_RULES),
+    "end_state": (BoundaryState, _BOUNDARY_RULES),
 }
 
 
@@ -459,6 +544,18 @@ def _build(name: str, settings: Mapping[str, Any]) -> CaseConfig:
     settings = dict(settings)
     tables = {t: cls(**settings.pop(t, {})) for t, (cls, _) in _TABLES.items()}
     return CaseConfig(name=name, **settings, **tables)
+
+
+def _check_case(case: CaseConfig, given: set[str], where: str) -> CaseConfig:
+    """What one key's rule cannot see: boundary states belong to fixed-configuration steps."""
+    if case.periodic:
+        for b in ("start_state", "end_state"):
+            if b in given:
+                raise ConfigError(
+                    f"{where}: key '{b}' belongs to a fixed-configuration step; the periodic "
+                    "step's boundaries follow from each other (eq. 19): set periodic = false"
+                )
+    return case
 
 
 def _merge(defaults: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
@@ -546,7 +643,11 @@ def load_sweep(
             )
         seen[name.casefold()] = i
         settings = _merge(defaults, _parse_table(case_raw, f"{path}: case '{name}'"))
-        case = _build(name, {**settings, **overrides})
+        case = _check_case(
+            _build(name, {**settings, **overrides}),
+            {t for t in _TABLES if settings.get(t)},
+            f"{path}: case '{name}'",
+        )
         if case.warm_starts > case.n_starts:
             raise ConfigError(
                 f"{path}: case '{name}': key 'warm_starts' = {case.warm_starts} is more than "
@@ -669,13 +770,17 @@ def check_against_robot(
         ConfigError: naming the case and the key.
     """
     where = f"{path}: case '{case.name}'" if path is not None else f"case '{case.name}'"
-    distance = math.hypot(case.stride, case.width)
+    x0, x1 = case.swing_x()
+    far, key = max((abs(x0), "start_state.swing_x"), (abs(x1), "end_state.swing_x"))
+    if case.periodic or getattr(case, key.split(".")[0]).swing_x is None:
+        key = "stride"
+    distance = math.hypot(far, case.width)
     reach = 2.0 * leg_reach + 2.0 * hip_half_width
     if distance > reach:
         raise ConfigError(
-            f"{where}: key 'stride' = {case.stride!r} is out of the legs' reach: the soles are"
-            f" sqrt(stride^2 + width^2) = {distance:.3f} m apart at the start of the step, more"
-            f" than 2 * leg_reach + 2 * hip_half_width = {reach:.3f} m"
+            f"{where}: key '{key}' = {far if key != 'stride' else case.stride!r} is out of the"
+            f" legs' reach: the soles are sqrt(x^2 + width^2) = {distance:.3f} m apart at a"
+            f" boundary of the step, more than 2 * leg_reach + 2 * hip_half_width = {reach:.3f} m"
         )
     if not case.width > 2.0 * sole_half_width:
         raise ConfigError(

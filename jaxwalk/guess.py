@@ -89,18 +89,35 @@ def random_pelvis(problem: Problem, key, n, tries=POSE_TRIES):
     """Random pelvis poses at t = 0 in a box between the feet: position (n, tries, 3), rpy
     (n, tries, 3). Start i's poses are drawn from fold_in(key, i) alone, so the first K starts
     of any search are the starts of a K-start search with the same seed."""
-    c = problem.case
-    reach = leg_reach(problem.robot)
-    hip_y = hip_half_width(problem.robot)
-    # height: both soles within 87..98% of the leg's reach from their hips
-    horiz = np.hypot(c.stride / 2, max(c.width / 2 - hip_y, 0.0))
-    z_top = np.sqrt(max(reach**2 - horiz**2, 0.0)) - _hip_height(problem.robot)
-    lo = np.array([-0.75 * c.stride, -c.width / 2 - 0.02, z_top - 0.12, -0.08, -0.08, -0.08])
-    hi = np.array([-0.25 * c.stride, -c.width / 2 + 0.02, z_top - 0.02, 0.08, 0.08, 0.08])
+    lo, hi = _pelvis_box(problem, -problem.case.stride)
     keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n))
     u = jax.vmap(lambda k: jax.random.uniform(k, (tries, 6)))(keys)
     box = jnp.asarray(lo)[None, None] + u * jnp.asarray(hi - lo)[None, None]
     return box[..., :3], box[..., 3:]
+
+
+def _pelvis_box(problem: Problem, swing_x: float, at_rest: bool = False):
+    """(lo, hi) of the random pelvis pose (position, rpy) with the swing sole at x = swing_x.
+
+    Between the feet, the height keeping both soles within 87..98% of the legs' reach from their
+    hips. A pose at rest in single support has its COM over the stance sole (its ZMP is the
+    COM's projection), so there the box sits over the stance foot instead.
+    """
+    c = problem.case
+    reach = leg_reach(problem.robot)
+    hip_y = hip_half_width(problem.robot)
+    horiz = np.hypot(abs(swing_x) / 2, max(c.width / 2 - hip_y, 0.0))
+    z_top = np.sqrt(max(reach**2 - horiz**2, 0.0)) - _hip_height(problem.robot)
+    if at_rest:
+        x_lo, x_hi, y_lo, y_hi = -0.02, 0.02, -0.03, 0.03
+    else:
+        x_lo, x_hi = sorted((0.75 * swing_x, 0.25 * swing_x))
+        if x_hi - x_lo < 0.04:  # feet nearly side by side
+            x_lo, x_hi = (x_lo + x_hi) / 2 - 0.02, (x_lo + x_hi) / 2 + 0.02
+        y_lo, y_hi = -c.width / 2 - 0.02, -c.width / 2 + 0.02
+    lo = np.array([x_lo, y_lo, z_top - 0.12, -0.08, -0.08, -0.08])
+    hi = np.array([x_hi, y_hi, z_top - 0.02, 0.08, 0.08, 0.08])
+    return lo, hi
 
 
 @functools.cache
@@ -248,8 +265,119 @@ def _rpy_of(rot):
     return jnp.stack([roll, pitch, yaw], -1)
 
 
+def _boundary_configurations(problem: Problem, key, n, b: int, dtype):
+    """Start i's configuration at boundary b (0: t = 0, 1: t_f) of a fixed step: the given
+    angles, or IK from random pelvis poses of its own (drawn from fold_in(fold_in(key, i), b)),
+    the first that solved. Returns q (n, 12) and whether the IK solved (n,)."""
+    bnd = problem.boundary[b]
+    if not problem.free_q[b]:
+        return jnp.broadcast_to(jnp.asarray(bnd[0], dtype), (n, 12)), jnp.ones((n,), bool)
+    target = problem.start if b == 0 else problem.end
+    lo, hi = _pelvis_box(problem, float(target[0]), at_rest=not (bnd[1].any() or bnd[2].any()))
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.fold_in(key, i), b))(jnp.arange(n))
+    u = jax.vmap(lambda k: jax.random.uniform(k, (POSE_TRIES, 6), dtype))(keys)
+    box = jnp.asarray(lo, dtype)[None, None] + u * jnp.asarray(hi - lo, dtype)[None, None]
+    seed = _initial_q(problem, dtype)
+    swing = tuple(jnp.asarray(target, dtype))
+
+    def one(pose):
+        return solve_ik(problem, seed, tuple(pose[:3]), _rpy_matrix(pose[3:]), swing)
+
+    q, err = jax.vmap(jax.vmap(one))(box)  # (n, tries, 12), (n, tries)
+    ok = err < 1e-4
+    pick = jnp.where(ok.any(1), jnp.argmax(ok, 1), jnp.argmin(err, 1))
+    return q[jnp.arange(n), pick], ok.any(1)
+
+
+def _pelvis_pose(problem: Problem, q):
+    """Pelvis position (..., 3) and rpy (..., 3) of configurations q (..., 12)."""
+    z = jnp.zeros_like(q)
+    pel = kin.walk_tree(problem.robot, STANCE, kin.unstack(q), kin.unstack(z), kin.unstack(z))[0][
+        problem.robot.root_body
+    ]
+    return sp.stack(pel.pos), _rpy_of(pel.rot)
+
+
+def fixed_guesses(problem: Problem, key, n, strategy: str, dtype):
+    """(n, 12, Np) initial control points of a fixed-configuration step, and the IK count.
+
+    The boundary angles are the given ones or random-pose IK (`_boundary_configurations`); the
+    interior control points are fitted (least squares, boundaries kept) to configurations along
+    the step: for ``line`` the straight line between the boundary angles, for ``arc`` IK along a
+    lifted swing-foot arc while the pelvis moves between its boundary poses, with a random
+    sideways, forward and vertical excursion at mid-step of its own per start (fold_in(key, i)
+    then 2), so that starts differ even where both boundaries are given.
+    """
+    c = problem.case
+    q0, ok0 = _boundary_configurations(problem, key, n, 0, dtype)
+    qf, ok1 = _boundary_configurations(problem, key, n, 1, dtype)
+    t = np.linspace(0.0, c.step_time, ARC_SAMPLES)
+    s = t / c.step_time
+    blend = 3 * s**2 - 2 * s**3
+    bj = jnp.asarray(blend, dtype)[None, :, None]
+    if strategy == "line":
+        qs = q0[:, None] * (1 - bj) + qf[:, None] * bj  # (n, K, 12)
+    elif strategy == "arc":
+        h = c.constraints.floor_clearance + 0.04
+        x0, x1 = float(problem.start[0]), float(problem.end[0])
+        bump = np.sin(np.pi * s) ** 2 * (s > 0) * (s < 1)
+        swing = np.stack([x0 + (x1 - x0) * blend, np.full_like(s, -c.width), h * bump], -1)
+        (p0, r0), (p1, r1) = _pelvis_pose(problem, q0), _pelvis_pose(problem, qf)
+        keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.fold_in(key, i), 2))(jnp.arange(n))
+        u = jax.vmap(lambda k: jax.random.uniform(k, (3,), dtype, -1.0, 1.0))(keys)
+        excursion = u * jnp.asarray([0.03, 0.02, 0.02], dtype)[None]  # m, (n, 3)
+        bumpj = jnp.asarray(bump, dtype)[None, :, None]
+        pel_pos = p0[:, None] * (1 - bj) + p1[:, None] * bj + excursion[:, None] * bumpj
+        pel_rpy = r0[:, None] * (1 - bj) + r1[:, None] * bj
+
+        def one(qprev, inputs):
+            p, a, sw = inputs
+            q, _ = solve_ik(problem, qprev, tuple(p), _rpy_matrix(a), tuple(sw), iters=12)
+            return q, q
+
+        def per_start(q0_s, pos_s, rpy_s):
+            return jax.lax.scan(one, q0_s, (pos_s, rpy_s, jnp.asarray(swing, dtype)))[1]
+
+        qs = jax.vmap(per_start)(q0, pel_pos, pel_rpy)
+        qs = qs.at[:, 0].set(q0).at[:, -1].set(qf)
+    else:
+        raise ValueError(f"unknown init strategy {strategy!r} (line, arc)")
+    k = problem.n_free // 12
+    lead, tail = (int(f) for f in problem.free_q)
+    cols = jnp.zeros((n, 12, k), dtype)
+    if lead:
+        cols = cols.at[..., 0].set(q0)
+    if tail:
+        cols = cols.at[..., -1].set(qf)
+    b = jnp.asarray(spline.basis(c.n_ctrl, t, c.step_time)[0], dtype)  # (Np, K)
+    rest = jnp.einsum("sjn,nk->skj", problem.ctrl(cols.reshape(n, -1)), b)  # the boundaries' part
+    inner = np.arange(lead, k - tail)
+    fit = jnp.asarray(_inner_fit_matrix(problem, t, inner), dtype)  # (12 * inner, K * 12)
+    x_in = (qs - rest).reshape(n, -1) @ fit.T
+    cols = cols.at[..., inner].set(x_in.reshape(n, 12, len(inner)))
+    return problem.ctrl(cols.reshape(n, -1)), jnp.sum(ok0 & ok1)
+
+
+def _inner_fit_matrix(problem: Problem, t, inner) -> np.ndarray:
+    """Least-squares map from sampled joint angles (K * 12,) to the interior parameters
+    (columns `inner` of every joint) of a fixed step, the boundaries held."""
+    b = spline.basis(problem.n_ctrl, t, problem.case.step_time)[0]  # (Np, K)
+    k = problem.n_free // 12
+    cols = []
+    with jax.ensure_compile_time_eval():  # numbers, though asked for inside a jit
+        for j in range(12):
+            for c in inner:
+                x = np.zeros((12, k))
+                x[j, c] = 1.0
+                ctrl = np.asarray(problem.ctrl_linear(x.reshape(-1)))
+                cols.append((ctrl @ b).T.ravel())
+    return np.linalg.pinv(np.stack(cols, 1))
+
+
 def initial_guesses(problem: Problem, key, n, strategy: str, dtype=jnp.float32):
     """(n, 12, Np) initial control points for `strategy` ("line" or "arc") and the IK count."""
+    if not problem.case.periodic:
+        return fixed_guesses(problem, key, n, strategy, dtype)
     q0, pos, rpy, n_ok = start_configurations(problem, key, n, dtype)
     if strategy == "line":
         return line_guess(problem, q0), n_ok

@@ -1,7 +1,9 @@
 """The optimisation problem of section III: exact cost (eq. 5), constraint groups at via points.
 
 One step, left stance, swing right sole from (-l, -w, 0) to (+l, -w, 0) (problem.md). The decision
-vector is the free control points of the periodic gait (eq. 19), 12 x (Np - 3). Every constraint
+vector is the free control points of the periodic gait (eq. 19), 12 x (Np - 3), or of a
+fixed-configuration step (IV-B): per joint the Np - 6 interior control points, and the angle at
+each boundary whose angles the case leaves free. Every constraint
 group is evaluated in its own unit (`groups`), and separately scaled for the optimiser (`nlp`).
 The smooth surrogate of the cost lives only in `nlp`; every reported cost is `exact_cost`.
 """
@@ -64,30 +66,100 @@ class Problem:
     torque_limit: np.ndarray  # (12, 2) N m
     start: np.ndarray  # (3,) swing sole target at t = 0, m
     end: np.ndarray  # (3,) swing sole target at t = t_f, m
+    # fixed-configuration step: (q, qd, qdd) at t = 0 and t_f, (2, 3, 12); NaN angles are free
+    boundary: np.ndarray | None = None
 
     @property
     def n_ctrl(self) -> int:
         return self.case.n_ctrl
 
     @property
+    def free_q(self) -> tuple[bool, bool]:
+        """Whether the angles at t = 0 and at t_f are decision variables (fixed step only)."""
+        if self.boundary is None:
+            return (False, False)
+        return tuple(bool(np.isnan(self.boundary[b, 0]).any()) for b in (0, 1))
+
+    @property
     def n_free(self) -> int:
-        return 12 * spline.n_free(self.case.n_ctrl)
+        if self.case.periodic:
+            return 12 * spline.n_free(self.case.n_ctrl)
+        return 12 * (spline.n_free(self.case.n_ctrl, periodic=False) + sum(self.free_q))
 
     def ctrl(self, x):
-        """Full control points (..., 12, Np) from the decision vector (..., 12 * (Np - 3))."""
+        """Full control points (..., 12, Np) from the decision vector (..., n_free).
+
+        Linear for the periodic step; affine for a fixed one (`ctrl_linear` plus the control
+        points the given boundary states fix)."""
+        if self.case.periodic:
+            return self.ctrl_linear(x)
+        return self._fixed_ctrl(x, self.boundary)
+
+    def ctrl_linear(self, x):
+        """The linear part of `ctrl` (all of it for the periodic step): what derivatives and
+        transposes act on."""
         x = jnp.asarray(x)
-        free = x.reshape(x.shape[:-1] + (12, self.n_ctrl - 3))
-        return spline.periodic_ctrl(free, self.robot.mirror_index, self.robot.mirror_sign)
+        if self.case.periodic:
+            free = x.reshape(x.shape[:-1] + (12, self.n_ctrl - 3))
+            return spline.periodic_ctrl(free, self.robot.mirror_index, self.robot.mirror_sign)
+        return self._fixed_ctrl(x, np.zeros_like(self.boundary))
+
+    def _fixed_ctrl(self, x, boundary):
+        x = jnp.asarray(x)
+        k = self.n_free // 12
+        free = x.reshape(x.shape[:-1] + (12, k))
+        start_free, end_free = self.free_q
+        inner = free[..., int(start_free) : k - int(end_free)]
+
+        shape = x.shape[:-1] + (12,)
+
+        def state(b, free_q, q):
+            qd, qdd = (
+                jnp.broadcast_to(jnp.asarray(boundary[b, i], x.dtype), shape) for i in (1, 2)
+            )
+            return (
+                q if free_q else jnp.broadcast_to(jnp.asarray(boundary[b, 0], x.dtype), shape),
+                qd,
+                qdd,
+            )
+
+        return spline.fixed_ctrl(
+            inner,
+            state(0, start_free, free[..., 0]),
+            state(1, end_free, free[..., -1]),
+            self.n_ctrl,
+            self.case.step_time,
+        )
 
     def x_of(self, ctrl):
         """Decision vector of full control points (inverse of `ctrl`)."""
-        free = spline.periodic_free(ctrl)
+        if self.case.periodic:
+            free = spline.periodic_free(ctrl)
+            return free.reshape(free.shape[:-2] + (-1,))
+        ctrl = jnp.asarray(ctrl)
+        parts = [ctrl[..., 3:-3]]
+        start_free, end_free = self.free_q
+        n, tf = self.n_ctrl, self.case.step_time
+        if start_free:
+            parts.insert(0, spline.boundary_state(ctrl[..., :3], n, tf)[0][..., None])
+        if end_free:
+            parts.append(spline.boundary_state(ctrl[..., -3:], n, tf)[0][..., None])
+        free = jnp.concatenate(parts, -1)
         return free.reshape(free.shape[:-2] + (-1,))
 
 
+def _boundary(case: CaseConfig) -> np.ndarray | None:
+    """(2, 3, 12) boundary states of a fixed-configuration step (NaN: free angles), else None."""
+    if case.periodic:
+        return None
+    out = np.zeros((2, 3, 12))
+    for b, st in enumerate((case.start_state, case.end_state)):
+        out[b, 0] = np.nan if st.q is None else np.asarray(st.q)
+        out[b, 1], out[b, 2] = st.qd, st.qdd
+    return out
+
+
 def make_problem(robot: Robot, case: CaseConfig) -> Problem:
-    if not case.periodic:
-        raise NotImplementedError("only the periodic gait (periodic = true) is searched so far")
     c = case.constraints
     angle = robot.angle_limit.copy()
     if c.knee_range is not None:
@@ -107,8 +179,9 @@ def make_problem(robot: Robot, case: CaseConfig) -> Problem:
         angle_limit=angle,
         speed_limit=robot.speed_limit * c.speed_scale,
         torque_limit=robot.torque_limit * c.torque_scale,
-        start=np.array([-case.stride, -case.width, 0.0]),
-        end=np.array([case.stride, -case.width, 0.0]),
+        start=np.array([case.swing_x()[0], -case.width, 0.0]),
+        end=np.array([case.swing_x()[1], -case.width, 0.0]),
+        boundary=_boundary(case),
     )
 
 
@@ -218,7 +291,9 @@ def _orientation_error(rot):
     )
 
 
-def group_blocks(problem: Problem, ev: StepEval, tighten: dict | None = None) -> dict:
+def group_blocks(
+    problem: Problem, ev: StepEval, tighten: dict | None = None, samples: dict | None = None
+) -> dict:
     """Constraint values by group and sample, each in its own unit: eq = 0, in <= 0.
 
     Every row depends on the state at one sample only, which is what makes the Jacobian cheap
@@ -236,32 +311,44 @@ def group_blocks(problem: Problem, ev: StepEval, tighten: dict | None = None) ->
     rob = problem.robot
     n = ev.q.shape[-2]
     batch = ev.q.shape[:-2]
-    smp = group_samples(problem, n)
-    ends, kin_s, inner = (_slice(smp[g]) for g in ("swing_position", "joint_angle", "floor"))
-    target = np.stack([problem.end if k == n - 1 else problem.start for k in smp["swing_position"]])
+    smp = group_samples(problem, n) if samples is None else samples
+    pose, vel, kin_s, speed_s, inner = (
+        _slice(smp[g])
+        for g in ("swing_position", "swing_velocity", "joint_angle", "joint_speed", "floor")
+    )
+
+    def take(a, g):  # (..., n, r) -> the group's samples (..., K_g, r)
+        idx = _slice(smp[g])
+        return a if isinstance(idx, slice) and idx == slice(0, n) else a[..., idx, :]
+
+    target = np.array(
+        [problem.end if k == n - 1 else problem.start for k in smp["swing_position"]], float
+    ).reshape(-1, 3)
 
     def at(v, k):  # 3-tuple of (..., K) -> (..., len(k), 3)
         return jnp.stack([jnp.broadcast_to(jnp.asarray(x), batch + (n,))[..., k] for x in v], -1)
 
     out = {}
-    out["swing_position"] = at(ev.swing_pos, ends) - jnp.asarray(target, ev.q.dtype).reshape(
+    out["swing_position"] = at(ev.swing_pos, pose) - jnp.asarray(target, ev.q.dtype).reshape(
         (1,) * len(batch) + target.shape
     )
-    out["swing_orientation"] = at(_orientation_error(ev.swing_rot), ends)
-    out["swing_velocity"] = at(ev.swing_vel, ends)
-    out["swing_angular_velocity"] = at(ev.swing_omega, ends)
+    out["swing_orientation"] = at(_orientation_error(ev.swing_rot), pose)
+    out["swing_velocity"] = at(ev.swing_vel, vel)
+    out["swing_angular_velocity"] = at(ev.swing_omega, vel)
 
     def row(a):  # (12,) constant shaped to broadcast against (..., K, 12)
         return jnp.asarray(a, ev.q.dtype).reshape((1,) * (ev.q.ndim - 1) + (-1,))
 
     lo, hi = (row(a) for a in problem.angle_limit.T)
-    q, qd = ev.q[..., kin_s, :], ev.qd[..., kin_s, :]
+    q, qd = ev.q[..., kin_s, :], ev.qd[..., speed_s, :]
     out["joint_angle"] = jnp.concatenate([q - hi, lo - q], -1)
     vmax = row(problem.speed_limit)
     out["joint_speed"] = jnp.concatenate([qd - vmax, -vmax - qd], -1)
     tlo, thi = (row(a) for a in problem.torque_limit.T)
     tt = t.get("joint_torque", 0.0)
-    out["joint_torque"] = jnp.concatenate([ev.tau - thi + tt, tlo - ev.tau + tt], -1)
+    out["joint_torque"] = take(
+        jnp.concatenate([ev.tau - thi + tt, tlo - ev.tau + tt], -1), "joint_torque"
+    )
     out["self_collision"] = jnp.stack(
         [c.knee_distance - ev.knee_distance, c.ankle_distance - ev.ankle_distance], -1
     )[..., kin_s, :]
@@ -271,20 +358,67 @@ def group_blocks(problem: Problem, ev: StepEval, tighten: dict | None = None) ->
     tz = ev.moment[2]
     shear = jnp.sqrt(fx * fx + fy * fy + 1e-6)
     ft = t.get("friction", 0.0)
-    out["friction"] = jnp.stack(
-        [
-            shear + tz / c.torsion_radius - c.friction * fz + ft,
-            shear - tz / c.torsion_radius - c.friction * fz + ft,
-        ],
-        -1,
+    out["friction"] = take(
+        jnp.stack(
+            [
+                shear + tz / c.torsion_radius - c.friction * fz + ft,
+                shear - tz / c.torsion_radius - c.friction * fz + ft,
+            ],
+            -1,
+        ),
+        "friction",
     )
     mz = c.zmp_margin
     fzs = jnp.maximum(fz, 1.0)  # the friction cone keeps F_z > 0; guard the division
     zx, zy = -ev.moment[1] / fzs, ev.moment[0] / fzs
-    out["zmp"] = jnp.stack(
-        [_halfplane_row(nx, ny, b - mz, zx, zy) for nx, ny, b in rob.sole_halfplanes], -1
+    out["zmp"] = take(
+        jnp.stack(
+            [_halfplane_row(nx, ny, b - mz, zx, zy) for nx, ny, b in rob.sole_halfplanes], -1
+        ),
+        "zmp",
     )
     return out
+
+
+def boundary_errors(problem: Problem, tol: float) -> list[tuple[str, str, float]]:
+    """What the given boundary states of a fixed step break on their own, where no decision
+    variable can repair it: [(key, group, violation in the group's unit > tol)].
+
+    Given angles fix the swing pose and every row at their boundary (the pose and velocity rows
+    are left out of the NLP there, `group_samples`); given rates fix the speed rows.
+    """
+    if problem.case.periodic:
+        return []
+    n = len(problem.via_t)
+    out = []
+    for b, key in ((0, "start_state"), (1, "end_state")):
+        qd = problem.boundary[b, 1]
+        if not problem.free_q[b]:
+            st = [np.tile(problem.boundary[b, i], (n, 1)) for i in range(3)]
+            ev = evaluate_states(problem, *(jnp.asarray(a) for a in st))
+            target = problem.start if b == 0 else problem.end
+            pose = {
+                "swing_position": np.asarray(sp.stack(ev.swing_pos))[0] - target,
+                "swing_orientation": np.asarray(sp.stack(_orientation_error(ev.swing_rot)))[0],
+                "swing_velocity": np.asarray(sp.stack(ev.swing_vel))[0],
+                "swing_angular_velocity": np.asarray(sp.stack(ev.swing_omega))[0],
+            }
+            for g, v in pose.items():
+                out.append((f"{key}.q", g, float(np.abs(v).max())))
+            blocks = group_blocks(problem, ev, samples={g: np.arange(n) for g in GROUPS})
+            for g in (
+                "joint_angle",
+                "joint_speed",
+                "joint_torque",
+                "self_collision",
+                "friction",
+                "zmp",
+            ):
+                out.append((f"{key}.q", g, float(np.max(np.asarray(blocks[g])[0]))))
+        else:
+            over = np.abs(qd) - problem.speed_limit
+            out.append((f"{key}.qd", "joint_speed", float(over.max())))
+    return [(k, g, v) for k, g, v in out if v > tol]
 
 
 def _halfplane_row(nx: float, ny: float, b: float, zx, zy):
@@ -322,14 +456,33 @@ def group_samples(problem: Problem, n: int) -> dict:
     kin_s = every[_first_sample(problem) :]
     # Under the periodic parameterisation the swing pose at t = 0 is the mirror image of the one at
     # t_f, so its rows would duplicate the t_f rows (the equality Jacobian would have rank 12 of
-    # 24); only t_f is constrained (both ends of a fixed-end step).
-    ends = np.array([n - 1] if problem.case.periodic else [0, n - 1])
+    # 24); only t_f is constrained. A fixed step constrains the swing pose only at a boundary
+    # whose angles are free (given angles fix it: constant rows, checked by `boundary_errors`),
+    # and the swing velocity only where the joint rates given there are not all zero (with zero
+    # rates it is zero whatever the angles).
     # Not at the ends: there the sole lies flat on its footprint (where f = 0) by the equality
     # constraints, so these rows would be identically active and dependent on them.
     inner = every[1:-1]
-    out = {g: ends for g in GROUPS if g.startswith("swing_")}
-    out.update(joint_angle=kin_s, joint_speed=kin_s, joint_torque=every, self_collision=kin_s)
-    out.update(floor=inner, friction=every, zmp=every)
+    if problem.case.periodic:
+        pose = vel = np.array([n - 1])
+        out = {g: pose for g in GROUPS if g.startswith("swing_")}
+        out.update(joint_angle=kin_s, joint_speed=kin_s, joint_torque=every, self_collision=kin_s)
+        out.update(floor=inner, friction=every, zmp=every)
+        return out
+    # A fixed step leaves out the rows no decision variable changes (constant rows, zero in the
+    # Jacobian; `boundary_errors` checks them once): at a boundary with given angles every row,
+    # at one with free angles the swing velocity where its given rates are zero (then it is zero
+    # whatever the angles), and the joint speeds at both (the rates are always given).
+    free, qd = problem.free_q, problem.boundary[:, 1]
+    ends = ((0, 0), (1, n - 1))
+    pose = np.array([k for b, k in ends if free[b]], int)
+    vel = np.array([k for b, k in ends if free[b] and qd[b].any()], int)
+    given = [k for b, k in ends if not free[b]]
+    state = np.setdiff1d(every, given)  # rows of the state at a sample
+    out = {g: pose for g in ("swing_position", "swing_orientation")}
+    out.update(swing_velocity=vel, swing_angular_velocity=vel)
+    out.update(joint_angle=state, joint_speed=every[1:-1], joint_torque=state, self_collision=state)
+    out.update(floor=inner, friction=state, zmp=state)
     return out
 
 
@@ -462,7 +615,7 @@ def state_jacobian(problem: Problem, x):
 
 def _ctrl_transpose(problem: Problem, dtype):
     """x_bar = transpose of the linear map x -> problem.ctrl(x), applied to (12, Np) cotangents."""
-    lin = jax.linear_transpose(problem.ctrl, jax.ShapeDtypeStruct((problem.n_free,), dtype))
+    lin = jax.linear_transpose(problem.ctrl_linear, jax.ShapeDtypeStruct((problem.n_free,), dtype))
     return lambda c: lin(c)[0]
 
 
@@ -579,7 +732,11 @@ def _layout(problem: Problem):
     gather[in_pos] = len(eq_pos) + np.arange(len(in_pos))
     # x -> states (K, 36, n), linear
     eye = np.eye(nf)
-    cols = [np.concatenate([np.asarray(a) for a in via_states(problem, e)], -1) for e in eye]
+
+    def linear_states(e):  # the linear part of via_states (all of it for the periodic step)
+        return spline.evaluate(problem.ctrl_linear(e), problem.via_basis)
+
+    cols = [np.concatenate([np.asarray(a) for a in linear_states(e)], -1) for e in eye]
     state_map = np.stack(cols, -1)  # (K, 36, n)
     # local structure: via point k touches control points seg_k .. seg_k + 3 of every joint
     seg, _ = spline._segment(npc, problem.via_t, problem.case.step_time)
@@ -587,7 +744,7 @@ def _layout(problem: Problem):
     n_seg = npc - 3
     onehot = (seg[None, :] == np.arange(n_seg)[:, None]).astype(float)  # (segments, K)
     # full control points (12 * Np) -> free parameters: ctrl = T x with T a signed selection
-    t = np.stack([np.asarray(problem.ctrl(e)).reshape(-1) for e in eye], -1)  # (12 Np, n)
+    t = np.stack([np.asarray(problem.ctrl_linear(e)).reshape(-1) for e in eye], -1)  # (12 Np, n)
     return {
         "n_rows": n_rows,
         "eq_pos": eq_pos,
@@ -623,10 +780,14 @@ def nlp_model(problem: Problem):
         c_eq, c_in = flatten_rows(blocks)
         parts = []
         for g in GROUPS:
-            smp = lay["samples"][g]
-            parts.append(
-                jnp.pad(d_blocks[g], ((0, 0), (int(smp[0]), n_via - int(smp[-1]) - 1), (0, 0)))
-            )
+            smp, blk = lay["samples"][g], d_blocks[g]
+            if isinstance(_slice(smp), slice):  # a contiguous range of via points
+                parts.append(
+                    jnp.pad(blk, ((0, 0), (int(smp[0]), n_via - int(smp[-1]) - 1), (0, 0)))
+                )
+            else:  # the two ends of a fixed step, or none
+                z = jnp.zeros((blk.shape[0], n_via, blk.shape[2]), blk.dtype)
+                parts.append(z.at[:, smp].set(blk))
         jac = jnp.concatenate(parts + [d_power], -1).transpose(1, 2, 0)  # (K, R, 36)
         return NLPLin(surrogate_cost(problem, power), power, c_eq, c_in, jac)
 
@@ -670,16 +831,24 @@ def violations(problem: Problem, ctrl, basis=None) -> dict:
     """Largest violation of every group in its own unit (>= 0), at the via points by default."""
     ev = evaluate(problem, ctrl, problem.via_basis if basis is None else basis)
     g = groups(problem, ev)
-    return {
-        n: (jnp.max(jnp.abs(v), -1) if GROUPS[n][0] == "eq" else jnp.maximum(jnp.max(v, -1), 0.0))
+    return {  # 0 for a group a fixed step does not enforce (no rows)
+        n: (
+            jnp.max(jnp.abs(v), -1, initial=0.0)
+            if GROUPS[n][0] == "eq"
+            else jnp.maximum(jnp.max(v, -1), 0.0)
+            if v.shape[-1]
+            else jnp.zeros(v.shape[:-1], v.dtype)
+        )
         for n, v in g.items()
     }
 
 
 def margins(problem: Problem, ctrl) -> dict:
-    """Smallest margin (distance to the bound, own unit; < 0 is a violation) of every group."""
+    """Smallest margin (distance to the bound, own unit; < 0 is a violation) of every group
+    with rows (a fixed step leaves some swing groups out)."""
     ev = evaluate(problem, ctrl, problem.via_basis)
     return {
         n: (-jnp.max(jnp.abs(v), -1) if GROUPS[n][0] == "eq" else -jnp.max(v, -1))
         for n, v in groups(problem, ev).items()
+        if v.shape[-1]
     }

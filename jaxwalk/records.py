@@ -46,6 +46,10 @@ class ConfigRecord(TypedDict):
     constraints: dict[str, Any]
     solver: dict[str, Any]
     warm_starts: NotRequired[int]
+    # a fixed-configuration step (periodic false) only: q (12 rad, or null: free), qd (rad/s),
+    # qdd (rad/s^2), swing_x (m, or null: -stride / +stride)
+    start_state: NotRequired[dict[str, Any]]
+    end_state: NotRequired[dict[str, Any]]
 
 
 class RobotRecord(TypedDict):

@@ -20,6 +20,7 @@ from matplotlib.patches import Polygon
 from matplotlib.ticker import MaxNLocator
 
 from jaxwalk import io, records, tables
+from jaxwalk.config import CaseConfig
 from jaxwalk.tables import fmt as _fmt
 from jaxwalk.tables import get as _get
 
@@ -216,6 +217,7 @@ def swing_foot_figure(
     stride: float,
     sole: Mapping[str, float],
     title: str = "",
+    swing_x: tuple[float, float] | None = None,
 ) -> Figure:
     """Swing sole height against x with the virtual floor (paper Fig. 5).
 
@@ -226,6 +228,8 @@ def swing_foot_figure(
         stride: l, m: the footprints are at x = -l and x = +l.
         sole: ``rear``, ``front`` (and ``half_width``) of the sole rectangle, m.
         title: prefix of the title (the case name).
+        swing_x: the footprints' x at t = 0 and t_f where they are not -l and +l (a
+            fixed-configuration step), m.
     """
     lowest = swing_corners[np.arange(swing_corners.shape[0]), np.argmin(swing_corners[..., 2], 1)]
     floor_x, floor_z = np.asarray(floor_x, float), np.asarray(floor_z, float)
@@ -236,7 +240,7 @@ def swing_foot_figure(
     ax.plot(swing_sole[:, 0], swing_sole[:, 2], color="C0", lw=2, label="swing sole point")
     ax.plot(lowest[:, 0], lowest[:, 2], color="C2", lw=1.2, label="lowest point of the outline")
     rear, front = float(sole["rear"]), float(sole["front"])
-    for k, x0 in enumerate((-stride, stride)):
+    for k, x0 in enumerate((-stride, stride) if swing_x is None else swing_x):
         ax.plot(
             [x0 - rear, x0 + front],
             [0.0, 0.0],
@@ -281,11 +285,14 @@ def com_zmp_figure(
     sole: Mapping[str, float],
     zmp_margin: float,
     title: str = "",
+    swing_x: tuple[float, float] | None = None,
 ) -> Figure:
     """COM and ZMP over three consecutive steps, with the support rectangles (paper Fig. 6).
 
     The three steps are the stored left-stance step, its mirror on the right foot, and the
-    stored step again, two strides on.
+    stored step again, two strides on. A fixed-configuration step (``swing_x`` given: the swing
+    sole's x at t = 0 and t_f) is not repeated: it is drawn alone, with the swing sole's start
+    and end footprints.
 
     Args:
         t: (K,) time, s, from 0 to the step time.
@@ -314,7 +321,20 @@ def com_zmp_figure(
 
     fig = Figure(figsize=(9, 7.5))
     top, bottom = fig.subplots(2, 1, height_ratios=[2.2, 1])
-    for k in range(3):
+    n_steps = 3 if swing_x is None else 1
+    for k, x0 in enumerate(() if swing_x is None else swing_x):
+        top.add_patch(
+            Polygon(
+                outline + np.array([x0, -width]),
+                closed=True,
+                fill=False,
+                ec="0.5",
+                ls="--",
+                lw=1.0,
+                label="swing sole at t = 0 and t_f" if k == 0 else None,
+            )
+        )
+    for k in range(n_steps):
         first = k == 0
         for label, (poly, color, ls) in outlines.items():
             top.add_patch(
@@ -355,15 +375,17 @@ def com_zmp_figure(
     top.set_aspect("equal", adjustable="datalim")
     top.set_xlabel("x (m)")
     top.set_ylabel("y (m)")
-    top.set_title(f"{title}: COM and ZMP over three steps")
+    top.set_title(
+        f"{title}: COM and ZMP " + ("over three steps" if n_steps == 3 else "of the step")
+    )
     top.grid(alpha=0.3)
     top.legend(fontsize="small", loc="upper center", bbox_to_anchor=(0.5, -0.1), ncols=6)
 
-    for k in range(3):
+    for k in range(n_steps):
         bottom.plot(t + k * step_time, com[:, 2], color="red", lw=1.5)
         if k:
             bottom.axvline(k * step_time, color="0.5", ls=":", lw=1)
-    bottom.set_xlim(float(t[0]), float(t[0]) + 3 * step_time)
+    bottom.set_xlim(float(t[0]), float(t[0]) + n_steps * step_time)
     bottom.set_xlabel("time (s)")
     bottom.set_ylabel("COM height (m)")
     bottom.set_title("COM height (dotted: support changes)", fontsize="medium")
@@ -511,13 +533,21 @@ def _overview_section(run, solutions, cost: np.ndarray, ok: np.ndarray) -> list[
     robot_cell = _join(
         _get(cfg, "robot"), _get(robot, "mjcf") and f"`{robot['mjcf']}`", _fmt(mass, "{:.1f} kg")
     )
+    periodic = _get(cfg, "periodic")
+    advance, cot_unit = stride, "E / (m g stride)"
+    if periodic is False:  # a fixed step: the swing sole from its start to its end footprint
+        x0, x1 = CaseConfig.from_dict(cfg).swing_x()
+        advance, cot_unit = (x1 - x0) / 2, "E / (m g d), d = half the swing sole's travel"
     gait = _join(
-        _fmt(stride, "stride {:.3f} m"),
+        _fmt(stride, "stride {:.3f} m") if periodic is not False else None,
+        periodic is False and f"swing sole from x = {x0:.3f} m to {x1:.3f} m",
         _fmt(width, "width {:.3f} m"),
         _fmt(step_time, "step time {:.3f} s"),
-        _fmt(stride / step_time if stride is not None and step_time else None, "speed {:.3f} m/s"),
+        _fmt(
+            advance / step_time if advance is not None and step_time else None,
+            "speed {:.3f} m/s" if periodic is not False else "mean speed {:.3f} m/s",
+        ),
     )
-    periodic = _get(cfg, "periodic")
     params = _join(
         _fmt(_get(cfg, "n_ctrl"), "{:d} control points per joint"),
         _fmt(_get(cfg, "n_via"), "{:d} via points"),
@@ -541,7 +571,7 @@ def _overview_section(run, solutions, cost: np.ndarray, ok: np.ndarray) -> list[
             ("robot", robot_cell),
             ("gait", gait),
             ("best cost", best_cell),
-            ("cost of transport", _fmt(cot, "{:.4f} (E / (m g stride), dimensionless)")),
+            ("cost of transport", _fmt(cot, "{:.4f} (" + cot_unit + ", dimensionless)")),
             ("mean power", _fmt(power, "{:.1f} W (best cost / step time)")),
             (
                 "converged (certified local minima)",
@@ -734,6 +764,10 @@ def report_case(case_dir: str | os.PathLike[str]) -> list[Path]:
     if speed_limit is not None:  # the optimisation's limit: the model's times speed_scale
         speed_limit = np.asarray(speed_limit, float) * _get(cfg, "constraints.speed_scale", 1.0)
 
+    swing_x = None  # a periodic step's footprints are at -stride and +stride
+    if not cfg.get("periodic", True):
+        swing_x = CaseConfig.from_dict(cfg, source=str(folder / "run.json")).swing_x()
+
     def figures():  # one at a time: each is saved and dropped before the next is drawn
         yield histogram_figure(
             sol["cost"],
@@ -758,6 +792,7 @@ def report_case(case_dir: str | os.PathLike[str]) -> list[Path]:
             stride=cfg["stride"],
             sole=robot["sole"],
             title=title,
+            swing_x=swing_x,
         )
         yield com_zmp_figure(
             best["t"],
@@ -768,6 +803,7 @@ def report_case(case_dir: str | os.PathLike[str]) -> list[Path]:
             sole=robot["sole"],
             zmp_margin=cfg["constraints"]["zmp_margin"],
             title=title,
+            swing_x=swing_x,
         )
 
     written = [

@@ -57,12 +57,6 @@ def settings_of(case: CaseConfig) -> S.Settings:
 def check_case(case: CaseConfig, path=None):
     """Reject what the search cannot do or the robot cannot walk, naming the file and key, before
     anything compiles. Returns the loaded robot."""
-    if not case.periodic:
-        where = f"{path}: case '{case.name}'" if path else f"case '{case.name}'"
-        raise ConfigError(
-            f"{where}: key 'periodic' = false (fixed start and end configurations) "
-            "is not supported by the search yet; use periodic = true"
-        )
     robot = load_robot(case.robot)
     knee = [robot.angle_limit[k] for k, n in enumerate(robot.leg_joints) if "knee" in n]
     check_against_robot(
@@ -78,7 +72,17 @@ def check_case(case: CaseConfig, path=None):
 
 def prepare(case: CaseConfig, path=None) -> P.Problem:
     """Load the robot, reject what it cannot walk (naming the key), build the problem."""
-    return P.make_problem(check_case(case, path), case)
+    problem = P.make_problem(check_case(case, path), case)
+    errors = P.boundary_errors(problem, case.solver.tol)
+    if errors:
+        where = f"{path}: case '{case.name}'" if path else f"case '{case.name}'"
+        key, group, v = errors[0]
+        unit = P.GROUPS[group][1]
+        raise ConfigError(
+            f"{where}: key '{key}' violates {group} by {v:.3g} {unit} at its boundary, where no"
+            f" decision variable can change it (tolerance {case.solver.tol:g} {unit})"
+        )
+    return problem
 
 
 def memory_needed(problem: P.Problem) -> int:
@@ -366,7 +370,8 @@ def best_trajectory(problem: P.Problem, ctrl) -> dict:
     ev = P.evaluate(problem, ctrl, problem.dense_basis)
     corners = np.stack([np.stack([np.asarray(c) for c in p], -1) for p in ev.corners], 1)
     c = problem.case
-    fx = np.linspace(-c.stride - 0.2, c.stride + 0.2, 801)
+    x0, x1 = sorted(c.swing_x())
+    fx = np.linspace(x0 - 0.2, x1 + 0.2, 801)
     fz = np.asarray(
         P.virtual_floor(problem, jnp.asarray(fx), jnp.full_like(jnp.asarray(fx), -c.width))
     )
@@ -606,15 +611,18 @@ def _summary(
             "min_margin": float(np.asarray(best_margin[g])),
         }
         for g in P.GROUPS
+        if g in best_margin  # groups with rows: a fixed step leaves some swing groups out
     }
     conv = r.converged
     cost_c = r.cost[conv]
+    x0, x1 = case.swing_x()
+    advance = (x1 - x0) / 2  # m the body moves per step: the stride of a periodic one
     summary = {
         "n_converged": n_conv,
         "best_cost": float(r.cost[best]) if n_conv else None,
         "best_index": best,
         "cost_of_transport": (
-            float(r.cost[best]) / (robot.mass * 9.81 * case.stride) if n_conv else None
+            float(r.cost[best]) / (robot.mass * 9.81 * advance) if n_conv else None
         ),
         "versions": _versions(),
         "convergence": {

@@ -114,22 +114,67 @@ def _random_points(problem, n, seed=0):
     return problem.x_of(ctrl) + 0.05 * rng.standard_normal((n, problem.n_free))
 
 
-def test_constraint_jacobian_is_well_posed(paper):
+def fixed_case(kind: str) -> CaseConfig:
+    """Small fixed-configuration steps (IV-B) that between them take every branch of the
+    parameterisation: ``free_ends`` from rest to rest with the angles free at both ends (swing
+    pose rows at t = 0 and t_f, no velocity rows); ``given_end`` free angles with given rates at
+    t = 0 (pose and velocity rows there) and given angles at t_f (no rows there)."""
+    from jaxwalk.config import BoundaryState
+
+    base = CaseConfig(name=kind, periodic=False, n_ctrl=8, n_via=16)
+    if kind == "free_ends":
+        return dataclasses.replace(
+            base, start_state=BoundaryState(swing_x=0.0), end_state=BoundaryState(swing_x=0.3)
+        )
+    rng = np.random.default_rng(7)
+    qd = tuple(0.2 * rng.standard_normal(12))
+    q_end = (0.02, 0.05, -0.3, 0.6, -0.3, -0.05, 0.02, 0.05, -0.5, 0.5, 0.0, -0.05)  # inside
+    return dataclasses.replace(
+        base, start_state=BoundaryState(qd=qd), end_state=BoundaryState(q=q_end, swing_x=0.3)
+    )
+
+
+# (problem fixture or fixed case, the number of equality rows)
+NLPS = {"paper": 12, "free_ends": 12, "given_end": 12}
+
+
+@pytest.fixture(scope="module", params=list(NLPS))
+def nlp_problem(request, biped):
+    if request.param == "paper":
+        return request.getfixturevalue("paper")
+    return P.make_problem(biped, fixed_case(request.param))
+
+
+def test_constraint_jacobian_is_well_posed(nlp_problem):
     """No duplicated or dependent rows: the 12 equalities have full rank at random points (the
     t = 0 swing-pose rows, mirror copies of the t_f rows under the periodic parameterisation,
-    are gone), and no two rows of the whole Jacobian are parallel with the same sign (upper and
-    lower bounds of one quantity are antiparallel, which is fine)."""
-    jac = certify.jacobian(paper)
-    for x in _random_points(paper, 3):
+    are gone; a fixed step has none where its angles are given), and no two rows of the whole
+    Jacobian are parallel with the same sign (upper and lower bounds of one quantity are
+    antiparallel, which is fine).
+
+    A fixed step has parallel rows that are not a dependence, because they can never be active
+    together: next to a boundary at rest (q free, qd = qdd = 0) the first three control points of
+    a joint are equal, so in that segment its rate is a fixed multiple of B_3 - q(0) (speed rows
+    of one joint at several via points, under one bound), and at rest the stance ankle's torques
+    are m g times the ZMP (torque and ZMP rows at the boundary). For every parallel pair the
+    test asserts that: their zero sets, parallel planes, lie apart (linearised at the point)."""
+    jac = certify.jacobian(nlp_problem)
+    names = [g for g in P.EQ_GROUPS + P.IN_GROUPS for _ in P.row_samples(nlp_problem)[g]]
+    for x in _random_points(nlp_problem, 3):
         _, c_eq, c_in, _, j_eq, j_in = (np.asarray(a) for a in jac(x))
-        assert c_eq.shape == (12,)
+        assert c_eq.shape == (NLPS[nlp_problem.case.name],)
         s = np.linalg.svd(j_eq, compute_uv=False)
         assert s[-1] > 1e-6 * s[0], s
         j = np.concatenate([j_eq, j_in])
-        u = j / np.linalg.norm(j, axis=1, keepdims=True)
+        norm = np.linalg.norm(j, axis=1)
+        assert norm.min() > 0  # no constant rows
+        u = j / norm[:, None]
         cos = u @ u.T
         np.fill_diagonal(cos, 0.0)
-        assert cos.max() < 1 - 1e-9
+        c = np.concatenate([c_eq, c_in])
+        for a, b in zip(*np.nonzero(np.triu(cos) > 1 - 1e-9)):
+            assert not nlp_problem.case.periodic, (names[a], names[b])
+            assert abs(c[a] / norm[a] - c[b] / norm[b]) > 1e-4, (names[a], names[b])
 
 
 def test_nlp_jacobian_matches_forward_mode(paper):
@@ -142,28 +187,28 @@ def test_nlp_jacobian_matches_forward_mode(paper):
     np.testing.assert_allclose(j_in, ji, rtol=1e-10, atol=1e-8)
 
 
-def test_gradient_matches_finite_differences(paper):
+def test_gradient_matches_finite_differences(nlp_problem):
     """The NLP's exact derivatives against central differences in float64."""
-    x = _random_points(paper, 1, seed=2)[0]
-    fun = jax.jit(P.nlp(paper))
-    _, _, c_in, g, _, j_in = certify.jacobian(paper)(x)
+    x = _random_points(nlp_problem, 1, seed=2)[0]
+    fun = jax.jit(P.nlp(nlp_problem))
+    _, _, c_in, g, j_eq, j_in = certify.jacobian(nlp_problem)(x)
     rng = np.random.default_rng(0)
     for _ in range(3):
         d = rng.standard_normal(x.shape)
         h = 1e-6
-        fp, _, cp = fun(x + h * d)
-        fm, _, cm = fun(x - h * d)
+        fp, ep, cp = fun(x + h * d)
+        fm, em, cm = fun(x - h * d)
         np.testing.assert_allclose((fp - fm) / (2 * h), g @ d, rtol=1e-5)
-        fd = (cp - cm) / (2 * h)
-        np.testing.assert_allclose(fd, j_in @ d, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
+        for fd, exact in (((cp - cm) / (2 * h), j_in @ d), ((ep - em) / (2 * h), j_eq @ d)):
+            np.testing.assert_allclose(fd, exact, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
 
 
-def test_structured_model_matches_dense(paper):
+def test_structured_model_matches_dense(nlp_problem):
     """nlp_model (state-space products) equals the dense Jacobian model on every product."""
     from jaxwalk.solver import dense_model
 
-    x = _random_points(paper, 1, seed=3)[0]
-    model, dense = P.nlp_model(paper), dense_model(P.nlp(paper))
+    x = _random_points(nlp_problem, 1, seed=3)[0]
+    model, dense = P.nlp_model(nlp_problem), dense_model(P.nlp(nlp_problem))
     shapes = jax.eval_shape(model.linearize, x)
     rng = np.random.default_rng(1)
     w_eq = rng.standard_normal(shapes.c_eq.shape)
