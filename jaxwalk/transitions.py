@@ -95,9 +95,7 @@ def start_stop_sweep(case_dir) -> str:
         "[[case]]",
         f'name = "{case.name}_start"',
         *_table("case.start_state", {"swing_x": 0.0}),
-        *_table(
-            "case.end_state", {"q": qf, "qd": qdf, "qdd": qddf, "swing_x": float(case.stride)}
-        ),
+        *_table("case.end_state", {"q": qf, "qd": qdf, "qdd": qddf, "swing_x": float(case.stride)}),
         "",
         "[[case]]",
         f'name = "{case.name}_stop"',
