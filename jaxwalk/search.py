@@ -522,8 +522,14 @@ def run_case(
     t_start = time.perf_counter()
     problem = problem or prepare(case, config_path)
     robot = problem.robot
+    x0, x1 = case.swing_x()
+    gait = (
+        f"stride {case.stride} m"
+        if case.periodic
+        else f"fixed-configuration step, swing sole from x = {x0} m to {x1} m"
+    )
     log(
-        f"case {case.name}: {robot.name} ({robot.mass:.1f} kg), stride {case.stride} m, width "
+        f"case {case.name}: {robot.name} ({robot.mass:.1f} kg), {gait}, width "
         f"{case.width} m, step {case.step_time} s, Np {case.n_ctrl}, {case.n_via} via points, "
         f"{case.n_starts} starts, init {case.init}, {case.solver.dtype}"
     )

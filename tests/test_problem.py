@@ -203,8 +203,11 @@ def test_gradient_matches_finite_differences(nlp_problem):
             np.testing.assert_allclose(fd, exact, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
 
 
+@pytest.mark.parametrize("nlp_problem", ["paper", "free_ends"], indirect=True)
 def test_structured_model_matches_dense(nlp_problem):
-    """nlp_model (state-space products) equals the dense Jacobian model on every product."""
+    """nlp_model (state-space products) equals the dense Jacobian model on every product (the
+    fixed step with both ends free has the one non-contiguous row layout, the swing pose at
+    t = 0 and t_f; given_end's layout is contiguous, as the paper's; its compile costs 2 min)."""
     from jaxwalk.solver import dense_model
 
     x = _random_points(nlp_problem, 1, seed=3)[0]

@@ -174,9 +174,13 @@ def test_recheck_of_the_saved_case_passes_at_the_via_points(small_run):
     }
 
 
-def test_fixed_end_mode_is_rejected_with_its_key():
-    with pytest.raises(ConfigError, match="'periodic'"):
-        search.prepare(dataclasses.replace(SMALL, periodic=False))
+def test_a_fixed_step_with_the_default_states_is_prepared():
+    """periodic = false alone: a step from rest to rest, the angles at both ends free, the swing
+    sole from -stride to +stride (tests/test_fixed_step.py has the rest)."""
+    prob = search.prepare(dataclasses.replace(SMALL, periodic=False))
+    assert prob.free_q == (True, True)
+    assert prob.n_free == 12 * (SMALL.n_ctrl - 6 + 2)
+    assert list(prob.start[:2]) == [-SMALL.stride, -SMALL.width]
 
 
 def test_warm_start_source_picks_the_nearest_converged_gait(tmp_path):
