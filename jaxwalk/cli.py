@@ -516,6 +516,28 @@ def _command(sub, name: str, summary: str, example: str, fn):
     return c
 
 
+def cmd_export(args) -> int:
+    """A case's best step on a uniform time grid for a controller: trajectory.csv / .npz."""
+    if not args.rate > 0:
+        raise InputError(f"--rate must be a sample rate > 0 Hz, got {args.rate}")
+    _positive(args, "steps")
+    case_dir = Path(args.case_dir)
+    out = Path(args.out) if args.out else case_dir / "export"
+    out_folder(out, create=False)
+    setup_jax(x64=True)
+    from jaxwalk.export import export_trajectory, write_export
+
+    arrays = export_trajectory(case_dir, rate=args.rate, steps=args.steps)
+    out_folder(out)
+    for path in write_export(arrays, out):
+        print(path)
+    print(
+        f"exported {args.steps} step(s) of {case_dir}: {len(arrays['t'])} samples at "
+        f"{args.rate:g} Hz (columns: docs/results.md, 'trajectory.csv')"
+    )
+    return 0
+
+
 def cmd_startstop(args) -> int:
     """Write the sweep file of a periodic case's start and stop steps (jaxwalk.transitions)."""
     from jaxwalk import io
@@ -682,6 +704,21 @@ def main(argv=None) -> int:
     b.add_argument(
         "--pool", type=int, default=64, help="search: lanes of the batched solve (refilled)"
     )
+    ex = _command(
+        sub,
+        "export",
+        "write a case's best step on a uniform time grid for a controller: joint angles, rates, "
+        "accelerations, feed-forward torques, COM, COM velocity, ZMP and contact force, as CSV "
+        "and NPZ (columns in docs/results.md); a periodic case as consecutive mirrored steps",
+        "jaxwalk export results/paper/paper --rate 500 --steps 4",
+        cmd_export,
+    )
+    ex.add_argument("case_dir", metavar="CASE_DIR", help="a case folder (jaxwalk sweep)")
+    ex.add_argument("--rate", type=float, default=500.0, help="samples per second, Hz")
+    ex.add_argument(
+        "--steps", type=int, default=2, help="consecutive steps (1 for a fixed-configuration step)"
+    )
+    ex.add_argument("--out", default=None, help="output folder (default: CASE_DIR/export)")
     ss = _command(
         sub,
         "startstop",
