@@ -516,6 +516,85 @@ def _command(sub, name: str, summary: str, example: str, fn):
     return c
 
 
+def cmd_walk(args) -> int:
+    """Stand, start, N periodic steps, stop, stand, in MuJoCo: walk.json, walk.npz, filmstrip."""
+    import dataclasses
+    import time
+
+    from jaxwalk import io
+    from jaxwalk.simulate import DEFAULT_ERRORS, Gains, load_plan, walk
+
+    _check_sim_options(args)
+    case_dir = Path(args.case_dir)
+    plan, run, robot = _load_case("walk", case_dir)
+    cfg = run["config"]
+    folder = Path(args.startstop) if args.startstop else case_dir.parent
+    plans = {"periodic": plan}
+    for kind in ("start", "stop"):
+        step_dir = folder / f"{cfg['name']}_{kind}"
+        if not (step_dir / "run.json").is_file():
+            raise InputError(
+                f"{step_dir}: missing run.json: no {kind} step for {case_dir} (write its sweep "
+                f"with `jaxwalk startstop {case_dir}`, search it with `jaxwalk sweep`, and give "
+                "its output folder as --startstop)"
+            )
+        plans[kind], step_run = load_plan(step_dir)
+        scfg = step_run["config"]
+        for key in ("robot", "width", "step_time"):
+            if scfg[key] != cfg[key]:
+                raise InputError(
+                    f"{step_dir / 'run.json'}: key 'config.{key}' = {scfg[key]!r} differs from "
+                    f"{case_dir}'s {cfg[key]!r}"
+                )
+    out = Path(args.out) if args.out else case_dir / "walk"
+    errors = DEFAULT_ERRORS
+    if args.push is not None:
+        errors = dataclasses.replace(errors, push=tuple(args.push), push_time=1.0)
+    print(
+        f"walk {case_dir}: start ({float(plans['start']['cost']):.2f} J), {args.steps} periodic "
+        f"steps ({float(plan['cost']):.2f} J each), stop ({float(plans['stop']['cost']):.2f} J); "
+        f"nominal + {args.trials} perturbed trials"
+    )
+    t0 = time.perf_counter()
+    res, nominal, _ = walk(
+        robot,
+        plans,
+        cfg["stride"],
+        cfg["width"],
+        steps=args.steps,
+        trials=args.trials,
+        errors=errors,
+        gains=Gains(
+            balance=not args.no_balance,
+            k_p=args.k_p,
+            k_c=args.k_c,
+            servo_kp=args.servo_kp,
+            servo_kd=args.servo_kd,
+        ),
+    )
+    out_folder(out)
+    io.write_npz(out / "walk.npz", **nominal.arrays)
+    t_end = float(nominal.arrays["time"][-1]) if len(nominal.arrays["time"]) else 0.0
+    film, error = _filmstrip(
+        "walk", robot, nominal.arrays, out / "filmstrip.png", window=t_end, frames=10,
+        title="stand, start, walk, stop in MuJoCo", follow=True,
+    )  # fmt: skip
+    res = {
+        "case": case_dir.name,
+        "startstop": str(folder),
+        "stride": cfg["stride"],
+        "width": cfg["width"],
+        "step_time": cfg["step_time"],
+        **res,
+        "filmstrip": film,
+        "filmstrip_error": error,
+        "wall_s_total": time.perf_counter() - t0,
+    }
+    path = io.write_json(out / "walk.json", res)
+    print(f"wrote {path} in {res['wall_s_total']:.1f} s")
+    return 0 if not res["fell"] else 1
+
+
 def cmd_export(args) -> int:
     """A case's best step on a uniform time grid for a controller: trajectory.csv / .npz."""
     if not args.rate > 0:
@@ -703,6 +782,21 @@ def main(argv=None) -> int:
     )
     b.add_argument(
         "--pool", type=int, default=64, help="search: lanes of the batched solve (refilled)"
+    )
+    wk = _command(
+        sub,
+        "walk",
+        "stand, start, N periodic steps, stop and stand in closed loop in MuJoCo: a periodic "
+        "case's best step with its start and stop steps (jaxwalk startstop, then jaxwalk "
+        "sweep); nominal and perturbed trials; writes walk.json, walk.npz and a filmstrip",
+        "jaxwalk walk results/paper/paper --startstop results/startstop --steps 10 --trials 10",
+        cmd_walk,
+    )
+    _sim_options(wk, "a periodic case folder written by jaxwalk sweep")
+    wk.add_argument(
+        "--startstop",
+        default=None,
+        help="the sweep folder holding CASE_start/ and CASE_stop/ (default: CASE_DIR's parent)",
     )
     ex = _command(
         sub,

@@ -47,6 +47,7 @@ __all__ = [
     "SimResult",
     "SimSettings",
     "Reference",
+    "StepSequence",
     "positive_work",
     "sim_model",
     "simulate",
@@ -296,6 +297,35 @@ class Reference:
         for key in ("com", "zmp", "swing_pos"):
             r[key] = r[key] + o
         return r
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class StepSequence:
+    """Different plans step after step, read by `simulate` like one `Reference`: step k uses
+    ``steps[k]`` (mirrored on odd k, on the footprint ``offset(k)``). A walk is a start step, the
+    periodic step N times and a stop step: the start step's swing sole lands at +stride, where
+    step 1's stance sole is, and the stop step's lands beside its stance sole, so the footprints
+    are those of the periodic gait, (k * stride, -width on odd k).
+    """
+
+    steps: tuple[Reference, ...]
+
+    def __post_init__(self):
+        first = self.steps[0]
+        for r in self.steps[1:]:
+            if (r.step_time, r.stride, r.width) != (first.step_time, first.stride, first.width):
+                raise ValueError("every step of a sequence needs the same step time and gait")
+
+    def __getattr__(self, name):  # t, qpos, qvel, tau, com, ...: the first step's
+        if name == "steps":  # not yet set (copy, pickle): no recursion
+            raise AttributeError(name)
+        return getattr(self.steps[0], name)
+
+    def offset(self, step: int) -> np.ndarray:
+        return self.steps[0].offset(step)
+
+    def at(self, robot: Robot, step: int, s: float, anchor=None) -> dict[str, np.ndarray]:
+        return self.steps[min(step, len(self.steps) - 1)].at(robot, step, s, anchor)
 
 
 def _orthonormal(r: np.ndarray) -> np.ndarray:
@@ -906,6 +936,114 @@ def execute(
     return out, nominal
 
 
+def _stop_state(res: SimResult, seq: StepSequence, robot: Robot) -> tuple[float, float]:
+    """(COM speed at the end, m/s; horizontal distance of the final COM from the plan's, m)."""
+    a = res.arrays
+    com, t = a["com"], a["time"]
+    speed = float(np.linalg.norm(com[-1] - com[-2]) / (t[-1] - t[-2]))
+    k = len(seq.steps) - 1
+    planned = seq.at(robot, k, seq.step_time)["com"]  # on the planned footprints
+    return speed, float(np.linalg.norm(com[-1][:2] - planned[:2]))
+
+
+def walk(
+    robot: Robot,
+    plans: dict[str, dict],
+    stride: float,
+    width: float,
+    *,
+    steps: int = 10,
+    trials: int = 0,
+    errors: ModelErrors = DEFAULT_ERRORS,
+    gains: Gains = Gains(),
+    log=print,
+) -> tuple[dict[str, Any], SimResult, StepSequence]:
+    """Stand, start, ``steps`` periodic steps, stop, stand: executed like `execute` (nominal
+    and ``trials`` perturbed walks). ``plans``: best.npz-like ``start``, ``periodic``, ``stop``.
+
+    Returns:
+        (walk.json's content without the file-level keys, the nominal SimResult, the sequence).
+    """
+    import time
+
+    refs = {k: Reference.from_plan(robot, plans[k], stride, width) for k in plans}
+    seq = StepSequence((refs["start"],) + (refs["periodic"],) * steps + (refs["stop"],))
+    kinds = ["start"] + ["periodic"] * steps + ["stop"]
+    n = len(kinds)
+    tf = seq.step_time
+    t0 = time.perf_counter()
+
+    def one(settings):
+        res = simulate(robot, seq, settings)
+        done = res.steps_completed == n and not res.fell
+        speed, place = _stop_state(res, seq, robot) if done else (None, None)
+        phases = [
+            {
+                "kind": kind,
+                "start_s": i * tf,
+                "end_s": (i + 1) * tf,
+                "planned_cost": float(plans[kind]["cost"]),
+                "executed_cost": res.cost_per_step[i] if i < len(res.cost_per_step) else None,
+            }
+            for i, kind in enumerate(kinds)
+        ]
+        return res, {
+            "fell": res.fell,
+            "fell_time": res.fell_time,
+            "steps_completed": res.steps_completed,
+            "periodic_steps_completed": max(0, min(res.steps_completed - 1, steps)),
+            "phases": phases,
+            "final_com_speed": speed,
+            "stop_position_error": place,
+            "zmp_tracking_error": {"rms": res.zmp_rms, "max": res.zmp_max, "unit": "m"},
+            "placement_error_max": res.placement_error,
+            "model_error_factors": res.factors,
+        }
+
+    nominal, out = one(SimSettings(steps=n, gains=gains))
+    log(
+        f"  nominal: {nominal.steps_completed}/{n} steps (start, {steps} periodic, stop)"
+        + (f", fell at {nominal.fell_time:.3f} s" if nominal.fell else "")
+        + (
+            f", ends at {out['final_com_speed']:.4f} m/s, {out['stop_position_error']:.4f} m "
+            "from the planned stop"
+            if out["final_com_speed"] is not None
+            else ""
+        )
+    )
+    rows = []
+    for i in range(trials):
+        _, row = one(SimSettings(steps=n, gains=gains, errors=errors, seed=TRIAL_SEED + i))
+        rows.append({"seed": TRIAL_SEED + i, **row})
+        log(
+            f"  trial {i + 1}/{trials}: {row['steps_completed']}/{n} steps"
+            + (f", fell at {row['fell_time']:.3f} s" if row["fell"] else "")
+            + (
+                f", {row['stop_position_error']:.4f} m from the planned stop"
+                if row["stop_position_error"] is not None
+                else ""
+            )
+        )
+    out["trials"] = rows
+    ok = [r for r in rows if r["steps_completed"] == n and not r["fell"]]
+    out["trials_summary"] = {
+        "n": trials,
+        "n_fell": int(sum(r["fell"] for r in rows)),
+        "n_walked_all_steps": len(ok),
+        "stop_position_error_max": max((r["stop_position_error"] for r in ok), default=None),
+        "final_com_speed_max": max((r["final_com_speed"] for r in ok), default=None),
+    }
+    out["settings"] = {
+        "steps": steps,
+        "timestep": SimSettings().timestep,
+        "gains": dataclasses.asdict(gains),
+        "trial_errors": dataclasses.asdict(errors),
+        "trial_seeds": [TRIAL_SEED + i for i in range(trials)],
+    }
+    out["wall_s"] = time.perf_counter() - t0
+    return out, nominal, seq
+
+
 def render_filmstrip(
     robot: Robot,
     qpos: np.ndarray,
@@ -915,6 +1053,7 @@ def render_filmstrip(
     frames: int = 8,
     window: float = 1.6,
     title: str = "closed-loop execution in MuJoCo (Fig. 1)",
+    follow: bool = False,
 ):
     """A filmstrip of the walking robot (Fig. 1) by MuJoCo's offscreen renderer.
 
@@ -956,6 +1095,8 @@ def render_filmstrip(
         for i in pick:
             d.qpos[:] = qpos[i]
             mujoco.mj_forward(m, d)
+            if follow:  # a long walk: the camera moves along with the pelvis
+                cam.lookat[:] = [d.qpos[0], d.qpos[1], 0.5]
             renderer.update_scene(d, camera=cam)
             images.append(renderer.render().copy())
     finally:

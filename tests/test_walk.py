@@ -1,0 +1,37 @@
+"""jaxwalk walk: stand, start, periodic steps, stop, on the committed paper gait and its start
+and stop steps (results/startstop)."""
+
+from pathlib import Path
+
+import numpy as np
+
+from jaxwalk import io
+from jaxwalk.cli import main
+
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+
+
+def test_a_walk_from_standing_to_standing(tmp_path, capsys):
+    out = tmp_path / "walk"
+    argv = ["walk", str(RESULTS / "paper" / "paper"), "--startstop", str(RESULTS / "startstop")]
+    assert main(argv + ["--steps", "2", "--trials", "0", "--out", str(out)]) == 0
+    walk = io.read_json(out / "walk.json")
+    assert not walk["fell"] and walk["steps_completed"] == 4
+    assert [p["kind"] for p in walk["phases"]] == ["start", "periodic", "periodic", "stop"]
+    for i, p in enumerate(walk["phases"]):
+        assert p["start_s"] == i * 0.8 and p["end_s"] == (i + 1) * 0.8
+        assert p["executed_cost"] > 0 and p["planned_cost"] > 0
+    # it comes to rest where the plan stops (generous bounds: a closed loop on any CPU)
+    assert walk["stop_position_error"] < 0.05 and walk["final_com_speed"] < 0.1
+    arrays = io.read_npz(out / "walk.npz")
+    assert np.isclose(arrays["time"][-1], 3.2, atol=0.01)
+    assert walk["trials"] == [] and walk["trials_summary"]["n"] == 0
+
+
+def test_a_walk_needs_its_start_and_stop_steps(tmp_path, capsys):
+    argv = ["walk", str(RESULTS / "paper" / "paper"), "--startstop", str(tmp_path)]
+    assert main(argv + ["--steps", "1", "--trials", "0", "--out", str(tmp_path / "w")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "paper_start: missing run.json" in err[0]
+    assert "jaxwalk startstop" in err[0]
+    assert not (tmp_path / "w").exists()
