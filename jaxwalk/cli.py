@@ -556,6 +556,8 @@ def cmd_walk(args) -> int:
         f"nominal + {args.trials} perturbed trials"
     )
     t0 = time.perf_counter()
+    if not args.settle >= 0:
+        raise InputError(f"--settle must be >= 0 s, got {args.settle}")
     res, nominal, _ = walk(
         robot,
         plans,
@@ -564,6 +566,7 @@ def cmd_walk(args) -> int:
         steps=args.steps,
         trials=args.trials,
         errors=errors,
+        settle=args.settle,
         gains=Gains(
             balance=not args.no_balance,
             k_p=args.k_p,
@@ -797,6 +800,13 @@ def main(argv=None) -> int:
         "--startstop",
         default=None,
         help="the sweep folder holding CASE_start/ and CASE_stop/ (default: CASE_DIR's parent)",
+    )
+    wk.add_argument(
+        "--settle",
+        type=float,
+        default=1.0,
+        help="seconds the controller holds the stop step's final references before the final "
+        "COM speed and stopping place are measured",
     )
     ex = _command(
         sub,

@@ -133,6 +133,8 @@ class SimSettings:
             starting height, or tilts more than ``fall_tilt`` rad.
         fall_tilt: see ``fall_height``.
         record_every: keep every n-th tick in the recorded arrays.
+        settle: seconds the controller goes on holding the last step's final references after
+            the last step (a walk that ends standing still); its work is ``SimResult.settle_cost``.
     """
 
     steps: int = 10
@@ -143,6 +145,7 @@ class SimSettings:
     fall_height: float = 0.75
     fall_tilt: float = 0.6
     record_every: int = 4
+    settle: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -557,6 +560,7 @@ class SimResult:
         advance: pelvis x travelled per completed step, m. placement_error: largest distance
             of a landed stance sole from its planned footprint, m.
         factors: the sampled model-error factors.
+        settle_cost: positive work while settling after the last step (`SimSettings.settle`), J.
     """
 
     fell: bool
@@ -571,6 +575,7 @@ class SimResult:
     advance: float | None
     placement_error: float | None
     factors: dict
+    settle_cost: float = 0.0
 
 
 def _measured_zmp(m, d, robot: Robot, sole_geoms, site, e: ModelErrors, rng, airborne):
@@ -709,8 +714,10 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
     xc = ref.com[0].copy()
     push = np.array([*e.push, 0.0])
 
-    n_ticks = int(round(settings.steps * ref.step_time / dt))
     ticks_per_step = int(round(ref.step_time / dt))
+    n_walk = settings.steps * ticks_per_step
+    n_ticks = n_walk + int(round(settings.settle / dt))
+    settle_work = 0.0
     rec = {
         k: []
         for k in ("time", "qpos", "qvel", "tau", "zmp", "zmp_ref", "com", "com_ref", "com_cmd")
@@ -724,8 +731,11 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
     anchor = ref.offset(0)
     for n in range(n_ticks):
         t = n * dt
-        k, s = divmod(n, ticks_per_step)
-        s = s * dt
+        if n < n_walk:
+            k, s = divmod(n, ticks_per_step)
+            s = s * dt
+        else:  # settling: the last step's final references, held
+            k, s = settings.steps - 1, ref.step_time
         stance, swing = ("left", "right") if k % 2 == 0 else ("right", "left")
         if s == 0.0 and k > 0:
             # Support change: the new step is planned from where the foot really landed, so
@@ -766,7 +776,10 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
             want = np.clip(want, lo, hi)
             d.ctrl[act] = want + g.servo_kd * qd  # joint damping adds -kd * qd
             applied = want
-        work[k] += positive_work(applied[None], qd[None], dt)
+        if n < n_walk:
+            work[k] += positive_work(applied[None], qd[None], dt)
+        else:
+            settle_work += positive_work(applied[None], qd[None], dt)
         if e.push[0] or e.push[1]:
             on = e.push_time <= t < e.push_time + e.push_duration
             d.xfrc_applied[robot.root_body, :3] = push if on else 0.0
@@ -796,7 +809,11 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
         ):
             fell_time = (n + 1) * dt
             break
-    done = (n + 1) // ticks_per_step if fell_time is None else int(fell_time // ref.step_time)
+    done = (
+        min((n + 1) // ticks_per_step, settings.steps)
+        if fell_time is None
+        else min(int(fell_time // ref.step_time), settings.steps)
+    )
     arrays = {k: np.asarray(v, float) for k, v in rec.items()}
     adv = (
         float((d.xpos[robot.root_body, 0] - x0) / done)
@@ -816,6 +833,7 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
         advance=adv,
         placement_error=float(max(placement[:done])) if placement[:done] else None,
         factors={k: v.tolist() for k, v in factors.items()},
+        settle_cost=settle_work,
     )
 
 
@@ -956,10 +974,13 @@ def walk(
     trials: int = 0,
     errors: ModelErrors = DEFAULT_ERRORS,
     gains: Gains = Gains(),
+    settle: float = 1.0,
     log=print,
 ) -> tuple[dict[str, Any], SimResult, StepSequence]:
     """Stand, start, ``steps`` periodic steps, stop, stand: executed like `execute` (nominal
     and ``trials`` perturbed walks). ``plans``: best.npz-like ``start``, ``periodic``, ``stop``.
+    After the stop step the controller holds its final references for ``settle`` s, and the
+    final COM speed and stopping place are measured at the end of that.
 
     Returns:
         (walk.json's content without the file-level keys, the nominal SimResult, the sequence).
@@ -975,7 +996,7 @@ def walk(
 
     def one(settings):
         res = simulate(robot, seq, settings)
-        done = res.steps_completed == n and not res.fell
+        done = res.steps_completed == n and not res.fell  # the settling included
         speed, place = _stop_state(res, seq, robot) if done else (None, None)
         phases = [
             {
@@ -995,12 +1016,14 @@ def walk(
             "phases": phases,
             "final_com_speed": speed,
             "stop_position_error": place,
+            "settle_s": settle,
+            "settle_cost": res.settle_cost,
             "zmp_tracking_error": {"rms": res.zmp_rms, "max": res.zmp_max, "unit": "m"},
             "placement_error_max": res.placement_error,
             "model_error_factors": res.factors,
         }
 
-    nominal, out = one(SimSettings(steps=n, gains=gains))
+    nominal, out = one(SimSettings(steps=n, gains=gains, settle=settle))
     log(
         f"  nominal: {nominal.steps_completed}/{n} steps (start, {steps} periodic, stop)"
         + (f", fell at {nominal.fell_time:.3f} s" if nominal.fell else "")
@@ -1013,7 +1036,9 @@ def walk(
     )
     rows = []
     for i in range(trials):
-        _, row = one(SimSettings(steps=n, gains=gains, errors=errors, seed=TRIAL_SEED + i))
+        _, row = one(
+            SimSettings(steps=n, gains=gains, errors=errors, seed=TRIAL_SEED + i, settle=settle)
+        )
         rows.append({"seed": TRIAL_SEED + i, **row})
         log(
             f"  trial {i + 1}/{trials}: {row['steps_completed']}/{n} steps"

@@ -24,7 +24,7 @@ def test_a_walk_from_standing_to_standing(tmp_path, capsys):
     # it comes to rest where the plan stops (generous bounds: a closed loop on any CPU)
     assert walk["stop_position_error"] < 0.05 and walk["final_com_speed"] < 0.1
     arrays = io.read_npz(out / "walk.npz")
-    assert np.isclose(arrays["time"][-1], 3.2, atol=0.01)
+    assert np.isclose(arrays["time"][-1], 3.2 + walk["settle_s"], atol=0.01)  # 4 steps, settling
     assert walk["trials"] == [] and walk["trials_summary"]["n"] == 0
 
 
