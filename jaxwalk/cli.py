@@ -593,7 +593,9 @@ def cmd_walk(args) -> int:
         "filmstrip_error": error,
         "wall_s_total": time.perf_counter() - t0,
     }
-    path = io.write_json(out / "walk.json", res)
+    from jaxwalk import records
+
+    path = records.write_walk(out, res)
     print(f"wrote {path} in {res['wall_s_total']:.1f} s")
     return 0 if not res["fell"] else 1
 

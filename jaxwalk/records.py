@@ -200,6 +200,48 @@ class BaselineRecord(WalkRecord):
     wall_s_total: Number
 
 
+# ---- walk.json ------------------------------------------------------------------------------
+
+
+class PhaseRecord(TypedDict):
+    kind: str  # "start", "periodic" or "stop" ("weight_shift" once double support is planned)
+    start_s: Number
+    end_s: Number
+    planned_cost: Number  # J
+    executed_cost: Number | None  # J; null where the walk fell before the phase ended
+
+
+class StandToStandRecord(TypedDict):
+    """``walk.json``: stand, start, periodic steps, stop, stand, by ``jaxwalk walk``
+    (`simulate.walk`): the nominal walk's keys, ``trials`` (one such dict per perturbed walk,
+    with its ``seed``), ``trials_summary`` and ``settings``."""
+
+    case: str
+    startstop: str
+    stride: Number
+    width: Number
+    step_time: Number
+    fell: bool
+    fell_time: Number | None
+    steps_completed: int  # start, periodic and stop steps walked
+    periodic_steps_completed: int
+    phases: list[PhaseRecord]
+    final_com_speed: Number | None  # m/s after settling; null where the walk did not end
+    stop_position_error: Number | None  # m, final COM from the plan's, horizontal
+    settle_s: Number
+    settle_cost: Number  # J
+    zmp_tracking_error: dict[str, Any]
+    placement_error_max: Number | None
+    model_error_factors: dict[str, Any]
+    trials: list[dict[str, Any]]
+    trials_summary: dict[str, Any]
+    settings: dict[str, Any]
+    wall_s: Number
+    filmstrip: str | None
+    filmstrip_error: str | None
+    wall_s_total: Number
+
+
 # ---- checking -------------------------------------------------------------------------------
 
 
@@ -338,6 +380,14 @@ def write_sim(folder: Path | str, record: SimRecord) -> Path:
 
 def read_sim(folder: Path | str) -> SimRecord:
     return _read(Path(folder) / "sim.json", SimRecord)
+
+
+def write_walk(folder: Path | str, record: StandToStandRecord) -> Path:
+    return _write(Path(folder) / "walk.json", record, StandToStandRecord)
+
+
+def read_walk(folder: Path | str) -> StandToStandRecord:
+    return _read(Path(folder) / "walk.json", StandToStandRecord)
 
 
 def write_baseline(folder: Path | str, record: BaselineRecord) -> Path:

@@ -140,6 +140,7 @@ def test_a_non_object_names_the_file(tmp_path):
         ("sweep.json", records.read_sweep),
         ("sim.json", records.read_sim),
         ("baseline.json", records.read_baseline),
+        ("walk.json", records.read_walk),
     ],
 )
 def test_every_committed_record_is_read_by_its_schema(name, reader):

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxwalk import io
+from jaxwalk import io, records
 from jaxwalk.cli import main
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
@@ -15,7 +15,7 @@ def test_a_walk_from_standing_to_standing(tmp_path, capsys):
     out = tmp_path / "walk"
     argv = ["walk", str(RESULTS / "paper" / "paper"), "--startstop", str(RESULTS / "startstop")]
     assert main(argv + ["--steps", "2", "--trials", "0", "--out", str(out)]) == 0
-    walk = io.read_json(out / "walk.json")
+    walk = records.read_walk(out)  # the schema of walk.json
     assert not walk["fell"] and walk["steps_completed"] == 4
     assert [p["kind"] for p in walk["phases"]] == ["start", "periodic", "periodic", "stop"]
     for i, p in enumerate(walk["phases"]):
