@@ -1,5 +1,5 @@
 """The `jaxwalk` command: energy-optimal walking steps for biped robots (sweep, report, verify,
-simulate, baseline, bench, check).
+simulate, baseline, bench, walk, export, startstop, check).
 
 Process-wide JAX settings (XLA flags, the persistent compilation cache) are `runtime.setup_jax`'s.
 Bad input (a file, a key, an option) is an `io.InputError`: one line naming it, status 2.
