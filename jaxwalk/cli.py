@@ -578,10 +578,12 @@ def cmd_walk(args) -> int:
     out_folder(out)
     io.write_npz(out / "walk.npz", **nominal.arrays)
     t_end = float(nominal.arrays["time"][-1]) if len(nominal.arrays["time"]) else 0.0
-    film, error = _filmstrip(
-        "walk", robot, nominal.arrays, out / "filmstrip.png", window=t_end, frames=10,
-        title="stand, start, walk, stop in MuJoCo", follow=True,
-    )  # fmt: skip
+    film, error = None, "not rendered (--no-filmstrip)"
+    if not args.no_filmstrip:
+        film, error = _filmstrip(
+            "walk", robot, nominal.arrays, out / "filmstrip.png", window=t_end, frames=10,
+            title="stand, start, walk, stop in MuJoCo", follow=True,
+        )  # fmt: skip
     res = {
         "case": case_dir.name,
         "startstop": str(folder),
@@ -802,6 +804,9 @@ def main(argv=None) -> int:
         "--startstop",
         default=None,
         help="the sweep folder holding CASE_start/ and CASE_stop/ (default: CASE_DIR's parent)",
+    )
+    wk.add_argument(
+        "--no-filmstrip", action="store_true", help="do not render the filmstrip (no GL needed)"
     )
     wk.add_argument(
         "--settle",

@@ -14,7 +14,10 @@ RESULTS = Path(__file__).resolve().parents[1] / "results"
 def test_a_walk_from_standing_to_standing(tmp_path, capsys):
     out = tmp_path / "walk"
     argv = ["walk", str(RESULTS / "paper" / "paper"), "--startstop", str(RESULTS / "startstop")]
-    assert main(argv + ["--steps", "2", "--trials", "0", "--out", str(out)]) == 0
+    # no filmstrip: in this process mujoco was imported before MUJOCO_GL=egl could be set, and
+    # a second offscreen context after a failed GLFW one can abort the process
+    opts = ["--steps", "2", "--trials", "0", "--no-filmstrip", "--out", str(out)]
+    assert main(argv + opts) == 0
     walk = records.read_walk(out)  # the schema of walk.json
     assert not walk["fell"] and walk["steps_completed"] == 4
     assert [p["kind"] for p in walk["phases"]] == ["start", "periodic", "periodic", "stop"]
@@ -26,6 +29,7 @@ def test_a_walk_from_standing_to_standing(tmp_path, capsys):
     arrays = io.read_npz(out / "walk.npz")
     assert np.isclose(arrays["time"][-1], 3.2 + walk["settle_s"], atol=0.01)  # 4 steps, settling
     assert walk["trials"] == [] and walk["trials_summary"]["n"] == 0
+    assert walk["filmstrip"] is None and not (out / "filmstrip.png").exists()
 
 
 def test_a_walk_needs_its_start_and_stop_steps(tmp_path, capsys):
