@@ -306,30 +306,32 @@ def _sim_options(p, what: str) -> None:
         p.add_argument(flag, dest=field, type=float, default=getattr(g, field), help=text)
 
 
-def _walk(args, robot, plan, stride: float, width: float):
-    """Nominal plus ``--trials`` perturbed executions of a plan, as the options say."""
+def _errors_and_gains(args):
+    """The trials' model errors (with ``--push``) and the stabiliser's gains, as the options say."""
     import dataclasses
 
-    from jaxwalk.simulate import DEFAULT_ERRORS, Gains, execute
+    from jaxwalk.simulate import DEFAULT_ERRORS, Gains
 
     errors = DEFAULT_ERRORS
     if args.push is not None:
         errors = dataclasses.replace(errors, push=tuple(args.push), push_time=1.0)
+    gains = Gains(
+        balance=not args.no_balance,
+        k_p=args.k_p,
+        k_c=args.k_c,
+        servo_kp=args.servo_kp,
+        servo_kd=args.servo_kd,
+    )
+    return errors, gains
+
+
+def _walk(args, robot, plan, stride: float, width: float):
+    """Nominal plus ``--trials`` perturbed executions of a plan, as the options say."""
+    from jaxwalk.simulate import execute
+
+    errors, gains = _errors_and_gains(args)
     return execute(
-        robot,
-        plan,
-        stride,
-        width,
-        steps=args.steps,
-        trials=args.trials,
-        errors=errors,
-        gains=Gains(
-            balance=not args.no_balance,
-            k_p=args.k_p,
-            k_c=args.k_c,
-            servo_kp=args.servo_kp,
-            servo_kd=args.servo_kd,
-        ),
+        robot, plan, stride, width, steps=args.steps, trials=args.trials, errors=errors, gains=gains
     )
 
 
@@ -518,13 +520,14 @@ def _command(sub, name: str, summary: str, example: str, fn):
 
 def cmd_walk(args) -> int:
     """Stand, start, N periodic steps, stop, stand, in MuJoCo: walk.json, walk.npz, filmstrip."""
-    import dataclasses
     import time
 
-    from jaxwalk import io
-    from jaxwalk.simulate import DEFAULT_ERRORS, Gains, load_plan, walk
+    from jaxwalk import io, records
+    from jaxwalk.simulate import load_plan, walk
 
     _check_sim_options(args)
+    if not args.settle >= 0:
+        raise InputError(f"--settle must be >= 0 s, got {args.settle}")
     case_dir = Path(args.case_dir)
     plan, run, robot = _load_case("walk", case_dir)
     cfg = run["config"]
@@ -547,18 +550,14 @@ def cmd_walk(args) -> int:
                     f"{case_dir}'s {cfg[key]!r}"
                 )
     out = Path(args.out) if args.out else case_dir / "walk"
-    errors = DEFAULT_ERRORS
-    if args.push is not None:
-        errors = dataclasses.replace(errors, push=tuple(args.push), push_time=1.0)
+    errors, gains = _errors_and_gains(args)
     print(
         f"walk {case_dir}: start ({float(plans['start']['cost']):.2f} J), {args.steps} periodic "
         f"steps ({float(plan['cost']):.2f} J each), stop ({float(plans['stop']['cost']):.2f} J); "
         f"nominal + {args.trials} perturbed trials"
     )
     t0 = time.perf_counter()
-    if not args.settle >= 0:
-        raise InputError(f"--settle must be >= 0 s, got {args.settle}")
-    res, nominal, _ = walk(
+    res, nominal = walk(
         robot,
         plans,
         cfg["stride"],
@@ -567,13 +566,7 @@ def cmd_walk(args) -> int:
         trials=args.trials,
         errors=errors,
         settle=args.settle,
-        gains=Gains(
-            balance=not args.no_balance,
-            k_p=args.k_p,
-            k_c=args.k_c,
-            servo_kp=args.servo_kp,
-            servo_kd=args.servo_kd,
-        ),
+        gains=gains,
     )
     out_folder(out)
     io.write_npz(out / "walk.npz", **nominal.arrays)
@@ -595,8 +588,6 @@ def cmd_walk(args) -> int:
         "filmstrip_error": error,
         "wall_s_total": time.perf_counter() - t0,
     }
-    from jaxwalk import records
-
     path = records.write_walk(out, res)
     print(f"wrote {path} in {res['wall_s_total']:.1f} s")
     return 0 if not res["fell"] else 1

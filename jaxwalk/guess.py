@@ -180,10 +180,16 @@ def start_configurations(problem: Problem, key, n, dtype=jnp.float32):
         return solve_ik(problem, seed, tuple(p), _rpy_matrix(a), tuple(swing))
 
     q, err = jax.vmap(jax.vmap(one))(pos, rpy)  # (n, tries, 12), (n, tries)
-    ok = err < 1e-4
-    pick = jnp.where(ok.any(1), jnp.argmax(ok, 1), jnp.argmin(err, 1))
+    pick, ok = _first_solved(err)
     rows = jnp.arange(n)
-    return q[rows, pick], pos[rows, pick], rpy[rows, pick], jnp.sum(ok.any(1))
+    return q[rows, pick], pos[rows, pick], rpy[rows, pick], jnp.sum(ok)
+
+
+def _first_solved(err):
+    """Per start, the first of its tries whose IK converged (the closest where none did), and
+    whether one did: (pick (n,), ok (n,)) from the residuals err (n, tries)."""
+    ok = err < 1e-4
+    return jnp.where(ok.any(1), jnp.argmax(ok, 1), jnp.argmin(err, 1)), ok.any(1)
 
 
 def line_guess(problem: Problem, q0):
@@ -231,12 +237,7 @@ def arc_guess(problem: Problem, q0, pelvis_pos, pelvis_rpy, height=None):
         -1,
     )
     qf = q0[:, robot.mirror_index] * jnp.asarray(robot.mirror_sign, dtype)[None]
-    z = jnp.zeros_like(qf)
-    end = kin.walk_tree(robot, STANCE, kin.unstack(qf), kin.unstack(z), kin.unstack(z))[0][
-        robot.root_body
-    ]
-    end_pos = sp.stack(end.pos)
-    end_rpy = _rpy_of(end.rot)
+    end_pos, end_rpy = _pelvis_pose(problem, qf)
     blend_j = jnp.asarray(blend, dtype)[:, None, None]
     pel_pos = pelvis_pos[None] * (1 - blend_j) + end_pos[None] * blend_j  # (K, S, 3)
     pel_rpy = pelvis_rpy[None] * (1 - blend_j) + end_rpy[None] * blend_j
@@ -284,9 +285,8 @@ def _boundary_configurations(problem: Problem, key, n, b: int, dtype):
         return solve_ik(problem, seed, tuple(pose[:3]), _rpy_matrix(pose[3:]), swing)
 
     q, err = jax.vmap(jax.vmap(one))(box)  # (n, tries, 12), (n, tries)
-    ok = err < 1e-4
-    pick = jnp.where(ok.any(1), jnp.argmax(ok, 1), jnp.argmin(err, 1))
-    return q[jnp.arange(n), pick], ok.any(1)
+    pick, ok = _first_solved(err)
+    return q[jnp.arange(n), pick], ok
 
 
 def _pelvis_pose(problem: Problem, q):

@@ -868,6 +868,17 @@ def load_plan(case_dir: str | Path) -> tuple[dict, dict]:
 TRIAL_SEED = 1000  # trial i draws its model errors from seed TRIAL_SEED + i (same for baseline)
 
 
+def _settings_record(steps: int, trials: int, errors: ModelErrors, gains: Gains) -> dict:
+    """The ``settings`` of sim.json, baseline.json and walk.json."""
+    return {
+        "steps": steps,
+        "timestep": SimSettings().timestep,
+        "gains": dataclasses.asdict(gains),
+        "trial_errors": dataclasses.asdict(errors),
+        "trial_seeds": [TRIAL_SEED + i for i in range(trials)],
+    }
+
+
 def _summary(res: SimResult, planned: float) -> dict[str, Any]:
     cost = np.asarray(res.cost_per_step, float)
     return {
@@ -943,13 +954,7 @@ def execute(
         "cost_per_step_max": float(np.max(costs)) if costs else None,
         "relative_cost_error_median": float(np.median(costs) / planned - 1.0) if costs else None,
     }
-    out["settings"] = {
-        "steps": steps,
-        "timestep": SimSettings().timestep,
-        "gains": dataclasses.asdict(gains),
-        "trial_errors": dataclasses.asdict(errors),
-        "trial_seeds": [TRIAL_SEED + i for i in range(trials)],
-    }
+    out["settings"] = _settings_record(steps, trials, errors, gains)
     out["wall_s"] = time.perf_counter() - t0
     return out, nominal
 
@@ -976,14 +981,14 @@ def walk(
     gains: Gains = Gains(),
     settle: float = 1.0,
     log=print,
-) -> tuple[dict[str, Any], SimResult, StepSequence]:
+) -> tuple[dict[str, Any], SimResult]:
     """Stand, start, ``steps`` periodic steps, stop, stand: executed like `execute` (nominal
     and ``trials`` perturbed walks). ``plans``: best.npz-like ``start``, ``periodic``, ``stop``.
     After the stop step the controller holds its final references for ``settle`` s, and the
     final COM speed and stopping place are measured at the end of that.
 
     Returns:
-        (walk.json's content without the file-level keys, the nominal SimResult, the sequence).
+        (walk.json's content without the file-level keys, the nominal SimResult).
     """
     import time
 
@@ -1058,15 +1063,9 @@ def walk(
         "stop_position_error_max": max((r["stop_position_error"] for r in ok), default=None),
         "final_com_speed_max": max((r["final_com_speed"] for r in ok), default=None),
     }
-    out["settings"] = {
-        "steps": steps,
-        "timestep": SimSettings().timestep,
-        "gains": dataclasses.asdict(gains),
-        "trial_errors": dataclasses.asdict(errors),
-        "trial_seeds": [TRIAL_SEED + i for i in range(trials)],
-    }
+    out["settings"] = _settings_record(steps, trials, errors, gains)
     out["wall_s"] = time.perf_counter() - t0
-    return out, nominal, seq
+    return out, nominal
 
 
 def render_filmstrip(
