@@ -292,6 +292,12 @@ def _sim_options(p, what: str) -> None:
     p.add_argument(
         "--no-balance", action="store_true", help="turn the ZMP balancer (paper eq. 20) off"
     )
+    p.add_argument(
+        "--no-footstep-correction",
+        action="store_true",
+        help="place each swing foot at the planned distance from where the stance foot stands, "
+        "not on its planned footprint in the world (the landing errors then add up)",
+    )
     # The stabiliser's gains (simulate.Gains): its defaults are tuned for biped12; another
     # robot needs its own (results/bench/stabiliser.md shows how they were chosen).
     from jaxwalk.simulate import Gains
@@ -317,6 +323,7 @@ def _errors_and_gains(args):
         errors = dataclasses.replace(errors, push=tuple(args.push), push_time=1.0)
     gains = Gains(
         balance=not args.no_balance,
+        footstep_correction=not args.no_footstep_correction,
         k_p=args.k_p,
         k_c=args.k_c,
         servo_kp=args.servo_kp,
@@ -571,12 +578,17 @@ def cmd_walk(args) -> int:
     out_folder(out)
     io.write_npz(out / "walk.npz", **nominal.arrays)
     t_end = float(nominal.arrays["time"][-1]) if len(nominal.arrays["time"]) else 0.0
-    film, error = None, "not rendered (--no-filmstrip)"
+    film, video, error = None, None, "not rendered (--no-filmstrip)"
     if not args.no_filmstrip:
         film, error = _filmstrip(
             "walk", robot, nominal.arrays, out / "filmstrip.png", window=t_end, frames=10,
             title="stand, start, walk, stop in MuJoCo", follow=True,
         )  # fmt: skip
+        if film is not None:
+            from jaxwalk.simulate import render_video
+
+            a = nominal.arrays
+            video = str(render_video(robot, a["qpos"], a["time"], out / "walk.gif"))
     res = {
         "case": case_dir.name,
         "startstop": str(folder),
@@ -585,6 +597,7 @@ def cmd_walk(args) -> int:
         "step_time": cfg["step_time"],
         **res,
         "filmstrip": film,
+        "video": video,
         "filmstrip_error": error,
         "wall_s_total": time.perf_counter() - t0,
     }
@@ -786,7 +799,8 @@ def main(argv=None) -> int:
         "walk",
         "stand, start, N periodic steps, stop and stand in closed loop in MuJoCo: a periodic "
         "case's best step with its start and stop steps (jaxwalk startstop, then jaxwalk "
-        "sweep); nominal and perturbed trials; writes walk.json, walk.npz and a filmstrip",
+        "sweep); nominal and perturbed trials; writes walk.json, walk.npz, a filmstrip and "
+        "walk.gif",
         "jaxwalk walk results/paper/paper --startstop results/startstop --steps 10 --trials 10",
         cmd_walk,
     )
@@ -797,7 +811,9 @@ def main(argv=None) -> int:
         help="the sweep folder holding CASE_start/ and CASE_stop/ (default: CASE_DIR's parent)",
     )
     wk.add_argument(
-        "--no-filmstrip", action="store_true", help="do not render the filmstrip (no GL needed)"
+        "--no-filmstrip",
+        action="store_true",
+        help="do not render the filmstrip and the video (no GL needed)",
     )
     wk.add_argument(
         "--settle",

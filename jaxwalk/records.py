@@ -238,6 +238,7 @@ class StandToStandRecord(TypedDict):
     settings: dict[str, Any]
     wall_s: Number
     filmstrip: str | None
+    video: NotRequired[str | None]  # walk.gif, the nominal walk in real time (newer files)
     filmstrip_error: str | None
     wall_s_total: Number
 

@@ -74,6 +74,12 @@ class Gains:
         clik: closed-loop IK error gain, 1/s.
         zmp_blend: duration of the desired-ZMP interpolation after a support change, s.
         balance: False turns eq. 20 off (x_c = x_d): plain joint tracking with feed-forward.
+        footstep_correction: land each swing foot on its planned footprint in the world, not
+            at the planned distance from where the stance foot really stands: the offset of
+            the stance foot from its footprint is taken out of the swing sole's reference
+            over the step (a smoothstep in time, so no reference jumps), and half of it out of
+            the COM's, which sits between the feet. Without it the landing errors of the steps
+            add up (with the default model errors, 1-8 cm after 12 steps).
     """
 
     servo_kp: float = 1500.0
@@ -83,6 +89,7 @@ class Gains:
     clik: float = 100.0
     zmp_blend: float = 0.03
     balance: bool = True
+    footstep_correction: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -738,10 +745,11 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
             k, s = settings.steps - 1, ref.step_time
         stance, swing = ("left", "right") if k % 2 == 0 else ("right", "left")
         if s == 0.0 and k > 0:
-            # Support change: the new step is planned from where the foot really landed, so
-            # placement errors do not accumulate; the controller's model and the commanded COM
-            # move with it, so nothing jumps.
+            # Support change: the new step is planned from where the foot really landed; the
+            # controller's model and the commanded COM move with it, so nothing jumps.
             expected = anchor + ref.offset(k) - ref.offset(k - 1)
+            if g.footstep_correction:  # the swing sole was steered onto its footprint
+                expected = ref.offset(k)
             landed = np.array([*d.site_xpos[site[stance]][:2], 0.0])
             placement.append(float(np.linalg.norm(landed[:2] - expected[:2])))
             prev_zmp_end = ref.at(robot, k - 1, ref.step_time, anchor)["zmp"]
@@ -751,6 +759,8 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
             prev_zmp_end = prev_zmp_end + delta
             anchor = landed
         r = ref.at(robot, k, s, anchor)
+        if g.footstep_correction:
+            _toward_footprint(r, anchor - ref.offset(k), s / ref.step_time, ref.step_time)
         p_d = r["zmp"]
         if prev_zmp_end is not None and s < g.zmp_blend:
             a = s / g.zmp_blend
@@ -835,6 +845,20 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
         factors={k: v.tolist() for k, v in factors.items()},
         settle_cost=settle_work,
     )
+
+
+def _toward_footprint(r: dict, drift: np.ndarray, u: float, step_time: float) -> None:
+    """Gains.footstep_correction on the references ``r`` of one tick, in place: ``drift`` (3,)
+    is where the stance sole stands minus its planned footprint, ``u`` in [0, 1] how far into
+    the step. The swing sole's reference moves by -drift and the COM's by -drift / 2 along the
+    smoothstep 3 u^2 - 2 u^3 (zero rate at both ends), their velocities with its derivative."""
+    b = u * u * (3.0 - 2.0 * u)
+    b_dot = 6.0 * u * (1.0 - u) / step_time
+    shift = np.array([drift[0], drift[1], 0.0])
+    r["swing_pos"] = r["swing_pos"] - b * shift
+    r["swing_vel"] = np.concatenate([r["swing_vel"][:3] - b_dot * shift, r["swing_vel"][3:]])
+    r["com"] = r["com"] - 0.5 * b * shift
+    r["com_vel"] = r["com_vel"] - 0.5 * b_dot * shift
 
 
 def _rot_err(target: np.ndarray, rot: np.ndarray) -> np.ndarray:
@@ -1068,6 +1092,62 @@ def walk(
     return out, nominal
 
 
+def _render_model(robot: Robot) -> mujoco.MjModel:
+    """`sim_spec` on a checkered floor of 0.25 m squares, so that the motion shows when the
+    camera moves with the robot (rendering only; the simulation's floor is `sim_model`'s)."""
+    spec, _ = sim_spec(robot)
+    spec.add_texture(
+        name="jaxwalk_checker", type=mujoco.mjtTexture.mjTEXTURE_2D,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=64, height=64,
+        rgb1=[0.86, 0.86, 0.82], rgb2=[0.70, 0.72, 0.70],
+    )  # fmt: skip
+    material = spec.add_material(name="jaxwalk_checker", texrepeat=[2.0, 2.0])
+    material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "jaxwalk_checker"
+    floor = spec.worldbody.add_geom()
+    floor.type = mujoco.mjtGeom.mjGEOM_PLANE
+    floor.size = [0.0, 0.0, 0.05]
+    floor.material = "jaxwalk_checker"
+    floor.contype = floor.conaffinity = 0
+    return spec.compile()
+
+
+def _render_frames(
+    robot: Robot, qpos: np.ndarray, pick: np.ndarray, *, follow: bool, size=(360, 260)
+) -> list[np.ndarray]:
+    """RGB images of the robot at the states qpos[pick], seen from the side by MuJoCo's
+    offscreen renderer; the camera stays put at the middle frame, or moves with the pelvis
+    (`follow`). Raises RuntimeError with the reason where there is no offscreen GL."""
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    m = _render_model(robot)
+    d = mujoco.MjData(m)
+    try:
+        renderer = mujoco.Renderer(m, size[1], size[0])
+    except Exception as e:  # no display and no offscreen GL
+        raise RuntimeError(
+            f"offscreen rendering is not available ({e!r}); set MUJOCO_GL=egl"
+        ) from e
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.distance, cam.azimuth, cam.elevation = 2.6, 100.0, -8.0
+    images = []
+    try:
+        d.qpos[:] = qpos[pick[len(pick) // 2]]
+        mujoco.mj_forward(m, d)
+        cam.lookat[:] = [d.qpos[0], d.qpos[1], 0.5]
+        for i in pick:
+            d.qpos[:] = qpos[i]
+            mujoco.mj_forward(m, d)
+            if follow:
+                cam.lookat[:] = [d.qpos[0], d.qpos[1], 0.5]
+            renderer.update_scene(d, camera=cam)
+            images.append(renderer.render().copy())
+    finally:
+        renderer.close()
+    return images
+
+
 def render_filmstrip(
     robot: Robot,
     qpos: np.ndarray,
@@ -1079,14 +1159,13 @@ def render_filmstrip(
     title: str = "closed-loop execution in MuJoCo (Fig. 1)",
     follow: bool = False,
 ):
-    """A filmstrip of the walking robot (Fig. 1) by MuJoCo's offscreen renderer.
+    """A filmstrip of the walking robot (Fig. 1) by MuJoCo's offscreen renderer: `frames`
+    pictures out of the `window` s in the middle of the walk, the camera fixed there or moving
+    with the pelvis (`follow`, for a long walk).
 
     Needs an offscreen OpenGL (``MUJOCO_GL=egl`` with libegl1 and libgl1 on Linux); raises
     RuntimeError with the reason when there is none.
     """
-    import os
-
-    os.environ.setdefault("MUJOCO_GL", "egl")
     import matplotlib
 
     matplotlib.use("Agg")
@@ -1094,37 +1173,12 @@ def render_filmstrip(
 
     from jaxwalk import io
 
-    m, _ = sim_model(robot, ModelErrors(), np.random.default_rng(0))
-    d = mujoco.MjData(m)
-    try:
-        renderer = mujoco.Renderer(m, 360, 260)
-    except Exception as e:  # no display and no offscreen GL
-        raise RuntimeError(
-            f"offscreen rendering is not available ({e!r}); set MUJOCO_GL=egl"
-        ) from e
-    cam = mujoco.MjvCamera()
-    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-    cam.distance, cam.azimuth, cam.elevation = 2.6, 100.0, -8.0
-    # Two steps out of the middle of the walk, seen from the side by a camera that stays put.
     times = np.asarray(times)
     t_mid = times[-1] / 2.0
     span = (times >= t_mid - window / 2) & (times <= t_mid + window / 2)
     idx = np.flatnonzero(span) if span.any() else np.arange(len(times))
     pick = idx[np.linspace(0, len(idx) - 1, frames).round().astype(int)]
-    images = []
-    try:
-        d.qpos[:] = qpos[pick[len(pick) // 2]]
-        mujoco.mj_forward(m, d)
-        cam.lookat[:] = [d.qpos[0], d.qpos[1], 0.5]
-        for i in pick:
-            d.qpos[:] = qpos[i]
-            mujoco.mj_forward(m, d)
-            if follow:  # a long walk: the camera moves along with the pelvis
-                cam.lookat[:] = [d.qpos[0], d.qpos[1], 0.5]
-            renderer.update_scene(d, camera=cam)
-            images.append(renderer.render().copy())
-    finally:
-        renderer.close()
+    images = _render_frames(robot, qpos, pick, follow=follow)
     fig, axes = plt.subplots(1, frames, figsize=(1.7 * frames, 2.6))
     for ax, img, i in zip(np.atleast_1d(axes), images, pick):
         ax.imshow(img)
@@ -1135,3 +1189,34 @@ def render_filmstrip(
     io.save_figure(fig, path)
     plt.close(fig)
     return Path(path)
+
+
+def render_video(
+    robot: Robot, qpos: np.ndarray, times: np.ndarray, path, *, fps: float = 15.0,
+    size=(320, 240),
+):  # fmt: skip
+    """The whole of a walk as an animated GIF a person can watch, in real time at `fps`
+    frames per second, the camera moving with the pelvis; the clock is drawn into each frame.
+    Written in one go (write, then rename). Needs offscreen GL like `render_filmstrip`."""
+    import io as _bytes_io
+
+    from PIL import Image, ImageDraw
+
+    from jaxwalk import io
+
+    times = np.asarray(times, float)
+    if len(times) == 0:
+        raise RuntimeError("nothing to render: the walk has no samples")
+    frame_times = np.arange(times[0], times[-1] + 1e-9, 1.0 / fps)
+    pick = np.clip(np.searchsorted(times, frame_times), 0, len(times) - 1)
+    images = []
+    for img, t in zip(_render_frames(robot, qpos, pick, follow=True, size=size), frame_times):
+        frame = Image.fromarray(img)
+        ImageDraw.Draw(frame).text((6, 4), f"t = {t:5.2f} s", fill=(255, 255, 255))
+        images.append(frame.quantize(colors=128, method=Image.Quantize.MEDIANCUT))
+    buf = _bytes_io.BytesIO()
+    images[0].save(
+        buf, format="GIF", save_all=True, append_images=images[1:],
+        duration=round(1000.0 / fps), loop=0, optimize=True,
+    )  # fmt: skip
+    return io.write_bytes(path, buf.getvalue())

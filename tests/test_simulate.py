@@ -18,6 +18,8 @@ from jaxwalk.simulate import (
     Reference,
     SimSettings,
     _mirror_qpos,
+    _site_of,
+    control_model,
     positive_work,
     simulate,
 )
@@ -219,3 +221,65 @@ def test_the_command_line_picks_offscreen_gl_before_mujoco_is_imported():
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     imported, gl = p.stdout.split()[-2:]
     assert imported == "False" or gl == "egl"
+
+
+def test_footstep_correction_lands_the_feet_on_their_planned_footprints(biped, reference):
+    """With the default model errors each landing misses by a few mm; planned from where the
+    stance foot really stands the misses add up (about 4 cm after 6 steps here). Steered onto
+    the planned footprints (the default), both soles end within 2 cm of theirs."""
+    m = control_model(biped)
+    d = mujoco.MjData(m)
+    steps = 6
+
+    def miss(correct: bool) -> float:
+        r = simulate(
+            biped,
+            reference,
+            SimSettings(
+                steps=steps,
+                errors=DEFAULT_ERRORS,
+                seed=1000,
+                gains=Gains(footstep_correction=correct),
+            ),
+        )
+        assert not r.fell and r.steps_completed == steps
+        d.qpos[:] = r.arrays["qpos"][-1]
+        mujoco.mj_kinematics(m, d)
+        stance, swing = ("left", "right") if (steps - 1) % 2 == 0 else ("right", "left")
+        return max(
+            np.linalg.norm(d.site_xpos[_site_of(m, side)][:2] - reference.offset(k)[:2])
+            for side, k in ((stance, steps - 1), (swing, steps))
+        )
+
+    steered, planned_from_stance = miss(True), miss(False)
+    assert steered < 0.02
+    assert planned_from_stance > 2.0 * steered
+
+
+def test_the_walk_video_is_a_real_time_gif(tmp_path):
+    """render_video: one frame per 1/fps s of the walk, a GIF that loops at that rate. In a
+    child process, where MUJOCO_GL=egl is set before mujoco is imported; skipped where the
+    machine has no offscreen GL."""
+    code = (
+        "import os, sys\n"
+        "os.environ['MUJOCO_GL'] = 'egl'\n"
+        "import numpy as np\n"
+        "from jaxwalk import io\n"
+        "from jaxwalk.robot import load_robot\n"
+        "from jaxwalk.simulate import render_video\n"
+        f"plan = io.read_npz({str(STEP)!r})\n"
+        "try:\n"
+        f"    render_video(load_robot('biped12'), plan['qpos'], plan['t'], {str(tmp_path)!r} + "
+        "'/w.gif', fps=10.0, size=(80, 60))\n"
+        "except RuntimeError as e:\n"
+        "    print('no offscreen GL:', e)\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    if "no offscreen GL" in p.stdout:
+        pytest.skip(p.stdout.strip())
+    from PIL import Image
+
+    t_end = float(io.read_npz(STEP)["t"][-1])
+    with Image.open(tmp_path / "w.gif") as gif:
+        assert gif.n_frames == int(np.floor(t_end * 10.0 + 1e-9)) + 1
+        assert gif.size == (80, 60) and gif.info["duration"] == 100 and gif.info["loop"] == 0
