@@ -535,6 +535,8 @@ def cmd_walk(args) -> int:
     _check_sim_options(args)
     if not args.settle >= 0:
         raise InputError(f"--settle must be >= 0 s, got {args.settle}")
+    if not args.weight_shift >= 0:
+        raise InputError(f"--weight-shift must be >= 0 s, got {args.weight_shift}")
     case_dir = Path(args.case_dir)
     plan, run, robot = _load_case("walk", case_dir)
     cfg = run["config"]
@@ -558,6 +560,28 @@ def cmd_walk(args) -> int:
                 )
     out = Path(args.out) if args.out else case_dir / "walk"
     errors, gains = _errors_and_gains(args)
+    shifts, shift_checks = None, None
+    if args.weight_shift > 0:
+        from jaxwalk import double_support
+        from jaxwalk.config import CaseConfig
+
+        constraints = CaseConfig.from_dict(cfg).constraints
+        try:
+            shifts = double_support.for_walk(
+                robot, plans["start"], plans["stop"], args.weight_shift, constraints
+            )
+        except ValueError as e:
+            raise InputError(f"--weight-shift {args.weight_shift}: {e}") from None
+        shift_checks = {
+            side: double_support.check(robot, w, constraints)
+            for side, w in zip(("before", "after"), shifts)
+        }
+        rule = max(c["dynamics_residual"] for c in shift_checks.values())
+        print(
+            f"  weight shifts ({args.weight_shift:g} s in double support): "
+            f"{shifts[0].cost:.2f} J before the start step, {shifts[1].cost:.2f} J after the "
+            f"stop step; MuJoCo C rule {rule:.1e} N"
+        )
     print(
         f"walk {case_dir}: start ({float(plans['start']['cost']):.2f} J), {args.steps} periodic "
         f"steps ({float(plan['cost']):.2f} J each), stop ({float(plans['stop']['cost']):.2f} J); "
@@ -574,9 +598,20 @@ def cmd_walk(args) -> int:
         errors=errors,
         settle=args.settle,
         gains=gains,
+        weight_shifts=shifts,
     )
     out_folder(out)
     io.write_npz(out / "walk.npz", **nominal.arrays)
+    if shifts is not None:
+        from jaxwalk.report import weight_shift_figure
+
+        arrays = [
+            {**w.as_plan(), "wrench": w.wrench, "com": w.com, "share": w.share} for w in shifts
+        ]
+        for side, a in zip(("before", "after"), arrays):
+            io.write_npz(out / f"weight_shift_{side}.npz", **a)
+        fig = weight_shift_figure(*arrays, width=cfg["width"])
+        io.save_figure(fig, out / "weight_shift.png")
     t_end = float(nominal.arrays["time"][-1]) if len(nominal.arrays["time"]) else 0.0
     film, video, error = None, None, "not rendered (--no-filmstrip)"
     if not args.no_filmstrip:
@@ -596,6 +631,7 @@ def cmd_walk(args) -> int:
         "width": cfg["width"],
         "step_time": cfg["step_time"],
         **res,
+        "double_support_check": shift_checks,
         "filmstrip": film,
         "video": video,
         "filmstrip_error": error,
@@ -819,8 +855,16 @@ def main(argv=None) -> int:
         "--settle",
         type=float,
         default=1.0,
-        help="seconds the controller holds the stop step's final references before the final "
+        help="seconds the controller holds the last phase's final references before the final "
         "COM speed and stopping place are measured",
+    )
+    wk.add_argument(
+        "--weight-shift",
+        type=float,
+        default=1.0,
+        help="seconds of double support before the start step (the weight moves from both "
+        "feet onto the stance foot) and after the stop step (back onto both); 0: none, the walk "
+        "starts and ends on one foot",
     )
     ex = _command(
         sub,

@@ -204,7 +204,7 @@ class BaselineRecord(WalkRecord):
 
 
 class PhaseRecord(TypedDict):
-    kind: str  # "start", "periodic" or "stop" ("weight_shift" once double support is planned)
+    kind: str  # "weight_shift", "start", "periodic" or "stop"
     start_s: Number
     end_s: Number
     planned_cost: Number  # J
@@ -228,6 +228,7 @@ class StandToStandRecord(TypedDict):
     phases: list[PhaseRecord]
     final_com_speed: Number | None  # m/s after settling; null where the walk did not end
     stop_position_error: Number | None  # m, final COM from the plan's, horizontal
+    weight_shift_s: NotRequired[Number]  # s of double support before and after (0: none)
     settle_s: Number
     settle_cost: Number  # J
     zmp_tracking_error: dict[str, Any]
@@ -237,6 +238,7 @@ class StandToStandRecord(TypedDict):
     trials_summary: dict[str, Any]
     settings: dict[str, Any]
     wall_s: Number
+    double_support_check: NotRequired[dict[str, Any] | None]  # double_support.check, before/after
     filmstrip: str | None
     video: NotRequired[str | None]  # walk.gif, the nominal walk in real time (newer files)
     filmstrip_error: str | None

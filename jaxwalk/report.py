@@ -38,6 +38,7 @@ __all__ = [
     "simulation_markdown",
     "summary_markdown",
     "swing_foot_figure",
+    "weight_shift_figure",
 ]
 
 FIGURES = ("histogram.png", "knee_speed.png", "swing_foot.png", "com_zmp.png")
@@ -938,6 +939,40 @@ def sim_tracking_figure(
     ax.grid(alpha=0.3)
     ax.legend(fontsize="x-small")
     fig.suptitle(f"{title}: balance controller tracking, nominal model")
+    fig.tight_layout()
+    return fig
+
+
+def weight_shift_figure(
+    before: Mapping[str, np.ndarray], after: Mapping[str, np.ndarray], *, width: float
+) -> Figure:
+    """The planned double support of a walk (`jaxwalk walk`'s weight_shift_*.npz): the normal
+    force on each sole, and the lateral COM and centre of pressure between the soles."""
+    fig = Figure(figsize=(10, 5.5))
+    axes = fig.subplots(2, 2, sharex="col")
+    for col, (name, a) in enumerate(
+        (("before the start step", before), ("after the stop step", after))
+    ):
+        t, wrench = np.asarray(a["t"]), np.asarray(a["wrench"])
+        ax = axes[0, col]
+        ax.plot(t, wrench[:, 0, 2], color="C0", lw=1.4, label="left sole")
+        ax.plot(t, wrench[:, 1, 2], color="C1", lw=1.4, label="right sole")
+        ax.plot(t, wrench[:, :, 2].sum(1), color="k", ls=":", lw=1.0, label="both")
+        ax.set_ylabel("normal force (N)")
+        ax.set_title(f"{name}: {float(a['cost']):.2f} J planned")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize="x-small")
+        ax = axes[1, col]
+        ax.plot(t, np.asarray(a["com"])[:, 1], color="C3", lw=1.4, label="COM y")
+        ax.plot(t, np.asarray(a["zmp"])[:, 1], color="C0", ls="--", lw=1.2, label="CoP y (both)")
+        for y, side in ((0.0, "left"), (-width, "right")):
+            ax.axhline(y, color="grey", lw=0.6)
+            ax.annotate(f"{side} sole", (t[0], y), fontsize="x-small", color="grey")
+        ax.set_xlabel("time in the phase (s)")
+        ax.set_ylabel("y (m)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize="x-small", loc="center right")
+    fig.suptitle("planned double support: the weight moves between the feet")
     fig.tight_layout()
     return fig
 

@@ -316,9 +316,16 @@ class StepSequence:
     periodic step N times and a stop step: the start step's swing sole lands at +stride, where
     step 1's stance sole is, and the stop step's lands beside its stance sole, so the footprints
     are those of the periodic gait, (k * stride, -width on odd k).
+
+    ``before`` and ``after`` are optional double-support phases (`double_support`, their own
+    durations) walked before the first step, on its footprints and in its frame, and after the
+    last, on its footprints and in its (mirrored) frame: the weight shifts of a stand-to-stand
+    walk.
     """
 
     steps: tuple[Reference, ...]
+    before: Reference | None = None
+    after: Reference | None = None
 
     def __post_init__(self):
         first = self.steps[0]
@@ -327,7 +334,7 @@ class StepSequence:
                 raise ValueError("every step of a sequence needs the same step time and gait")
 
     def __getattr__(self, name):  # t, qpos, qvel, tau, com, ...: the first step's
-        if name == "steps":  # not yet set (copy, pickle): no recursion
+        if name in ("steps", "before", "after"):  # not yet set (copy, pickle): no recursion
             raise AttributeError(name)
         return getattr(self.steps[0], name)
 
@@ -568,6 +575,8 @@ class SimResult:
             of a landed stance sole from its planned footprint, m.
         factors: the sampled model-error factors.
         settle_cost: positive work while settling after the last step (`SimSettings.settle`), J.
+        before_cost, after_cost: positive work of the double-support phases of a
+            `StepSequence` (None where it has none, or where the walk did not get there), J.
     """
 
     fell: bool
@@ -583,6 +592,8 @@ class SimResult:
     placement_error: float | None
     factors: dict
     settle_cost: float = 0.0
+    before_cost: float | None = None
+    after_cost: float | None = None
 
 
 def _measured_zmp(m, d, robot: Robot, sole_geoms, site, e: ModelErrors, rng, airborne):
@@ -707,24 +718,31 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
     else:
         m.dof_damping[legv] = g.servo_kd  # implicit in implicitfast: stiff gains stay stable
 
+    # Double-support phases before the first step and after the last (a StepSequence's).
+    before, after = getattr(ref, "before", None), getattr(ref, "after", None)
+    n_before = int(round(before.step_time / dt)) if before is not None else 0
+    n_after = int(round(after.step_time / dt)) if after is not None else 0
+    first = before if before is not None else ref
+
     # Start on the plan's own initial state.
-    d.qpos[:] = ref.qpos[0]
-    d.qvel[:] = ref.qvel[0]
+    d.qpos[:] = first.qpos[0]
+    d.qvel[:] = first.qvel[0]
     mujoco.mj_forward(m, d)
-    clik = _Clik(robot, ref.qpos[0], site, g.clik)
+    clik = _Clik(robot, first.qpos[0], site, g.clik)
     drive = None
     if elastic:
-        theta = d.qpos[legq].copy() + ref.tau[0] / e.joint_stiffness
+        theta = d.qpos[legq].copy() + first.tau[0] / e.joint_stiffness
         drive = _ElasticDrive(e, g, 0.9 * armature, theta, d.qvel[legv].copy(), lo, hi)
     z0 = d.xpos[robot.root_body, 2]
     x0 = d.xpos[robot.root_body, 0]
-    xc = ref.com[0].copy()
+    xc = first.com[0].copy()
     push = np.array([*e.push, 0.0])
 
     ticks_per_step = int(round(ref.step_time / dt))
-    n_walk = settings.steps * ticks_per_step
-    n_ticks = n_walk + int(round(settings.settle / dt))
+    n_walk = n_before + settings.steps * ticks_per_step  # ticks up to the end of the last step
+    n_ticks = n_walk + n_after + int(round(settings.settle / dt))
     settle_work = 0.0
+    phase_work = {"before": 0.0, "after": 0.0}
     rec = {
         k: []
         for k in ("time", "qpos", "qvel", "tau", "zmp", "zmp_ref", "com", "com_ref", "com_cmd")
@@ -738,13 +756,20 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
     anchor = ref.offset(0)
     for n in range(n_ticks):
         t = n * dt
-        if n < n_walk:
-            k, s = divmod(n, ticks_per_step)
+        phase, plan = "step", ref
+        if n < n_before:  # both feet down, on the first step's footprints
+            phase, plan, k, s = "before", before, 0, n * dt
+        elif n < n_walk:
+            k, s = divmod(n - n_before, ticks_per_step)
             s = s * dt
-        else:  # settling: the last step's final references, held
-            k, s = settings.steps - 1, ref.step_time
+        elif n < n_walk + n_after:  # both feet down, on the last step's footprints
+            phase, plan, k, s = "after", after, settings.steps - 1, (n - n_walk) * dt
+        else:  # settling: the last phase's final references, held
+            phase, k = "settle", settings.steps - 1
+            plan = after if after is not None else ref
+            s = plan.step_time
         stance, swing = ("left", "right") if k % 2 == 0 else ("right", "left")
-        if s == 0.0 and k > 0:
+        if phase == "step" and s == 0.0 and k > 0:
             # Support change: the new step is planned from where the foot really landed; the
             # controller's model and the commanded COM move with it, so nothing jumps.
             expected = anchor + ref.offset(k) - ref.offset(k - 1)
@@ -758,11 +783,12 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
             xc[:2] += delta[:2]
             prev_zmp_end = prev_zmp_end + delta
             anchor = landed
-        r = ref.at(robot, k, s, anchor)
-        if g.footstep_correction:
-            _toward_footprint(r, anchor - ref.offset(k), s / ref.step_time, ref.step_time)
+        r = plan.at(robot, k, s, anchor)
+        if g.footstep_correction:  # after the last step: its final correction, held
+            u = s / ref.step_time if phase == "step" else float(phase != "before")
+            _toward_footprint(r, anchor - ref.offset(k), u, ref.step_time)
         p_d = r["zmp"]
-        if prev_zmp_end is not None and s < g.zmp_blend:
+        if phase == "step" and prev_zmp_end is not None and s < g.zmp_blend:
             a = s / g.zmp_blend
             p_d = (1.0 - a) * prev_zmp_end + a * p_d
         p = _measured_zmp(m, d, robot, sole_geoms, site, e, rng, airborne=p_d)
@@ -786,10 +812,12 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
             want = np.clip(want, lo, hi)
             d.ctrl[act] = want + g.servo_kd * qd  # joint damping adds -kd * qd
             applied = want
-        if n < n_walk:
+        if phase == "step":
             work[k] += positive_work(applied[None], qd[None], dt)
-        else:
+        elif phase == "settle":
             settle_work += positive_work(applied[None], qd[None], dt)
+        else:
+            phase_work[phase] += positive_work(applied[None], qd[None], dt)
         if e.push[0] or e.push[1]:
             on = e.push_time <= t < e.push_time + e.push_duration
             d.xfrc_applied[robot.root_body, :3] = push if on else 0.0
@@ -819,11 +847,10 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
         ):
             fell_time = (n + 1) * dt
             break
-    done = (
-        min((n + 1) // ticks_per_step, settings.steps)
-        if fell_time is None
-        else min(int(fell_time // ref.step_time), settings.steps)
-    )
+    walked = (n + 1) * dt if fell_time is None else fell_time  # s, the phases before included
+    done = min(max(0, int((walked - n_before * dt) / ref.step_time + 1e-9)), settings.steps)
+    done_before = walked >= n_before * dt
+    ended_after = fell_time is None or fell_time >= (n_walk + n_after) * dt
     arrays = {k: np.asarray(v, float) for k, v in rec.items()}
     adv = (
         float((d.xpos[robot.root_body, 0] - x0) / done)
@@ -844,6 +871,8 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
         placement_error=float(max(placement[:done])) if placement[:done] else None,
         factors={k: v.tolist() for k, v in factors.items()},
         settle_cost=settle_work,
+        before_cost=phase_work["before"] if before is not None and done_before else None,
+        after_cost=phase_work["after"] if after is not None and ended_after else None,
     )
 
 
@@ -989,7 +1018,8 @@ def _stop_state(res: SimResult, seq: StepSequence, robot: Robot) -> tuple[float,
     com, t = a["com"], a["time"]
     speed = float(np.linalg.norm(com[-1] - com[-2]) / (t[-1] - t[-2]))
     k = len(seq.steps) - 1
-    planned = seq.at(robot, k, seq.step_time)["com"]  # on the planned footprints
+    last = seq.after if seq.after is not None else seq.steps[-1]
+    planned = last.at(robot, k, last.step_time)["com"]  # on the planned footprints
     return speed, float(np.linalg.norm(com[-1][:2] - planned[:2]))
 
 
@@ -1004,12 +1034,16 @@ def walk(
     errors: ModelErrors = DEFAULT_ERRORS,
     gains: Gains = Gains(),
     settle: float = 1.0,
+    weight_shifts: tuple | None = None,
     log=print,
 ) -> tuple[dict[str, Any], SimResult]:
     """Stand, start, ``steps`` periodic steps, stop, stand: executed like `execute` (nominal
     and ``trials`` perturbed walks). ``plans``: best.npz-like ``start``, ``periodic``, ``stop``.
-    After the stop step the controller holds its final references for ``settle`` s, and the
-    final COM speed and stopping place are measured at the end of that.
+    ``weight_shifts``: the double-support phases before the start step and after the stop
+    step (`double_support.for_walk`), or None: the walk then starts and ends standing on the
+    stance foot of the start and stop steps. After the last phase the controller holds its
+    final references for ``settle`` s, and the final COM speed and stopping place are
+    measured at the end of that.
 
     Returns:
         (walk.json's content without the file-level keys, the nominal SimResult).
@@ -1017,10 +1051,16 @@ def walk(
     import time
 
     refs = {k: Reference.from_plan(robot, plans[k], stride, width) for k in plans}
-    seq = StepSequence((refs["start"],) + (refs["periodic"],) * steps + (refs["stop"],))
+    shifts = [None, None]
+    if weight_shifts is not None:
+        shifts = [Reference.from_plan(robot, w.as_plan(), stride, width) for w in weight_shifts]
+    seq = StepSequence(
+        (refs["start"],) + (refs["periodic"],) * steps + (refs["stop"],), *shifts
+    )  # fmt: skip
     kinds = ["start"] + ["periodic"] * steps + ["stop"]
     n = len(kinds)
     tf = seq.step_time
+    t_before = shifts[0].step_time if shifts[0] is not None else 0.0
     t0 = time.perf_counter()
 
     def one(settings):
@@ -1030,13 +1070,24 @@ def walk(
         phases = [
             {
                 "kind": kind,
-                "start_s": i * tf,
-                "end_s": (i + 1) * tf,
+                "start_s": t_before + i * tf,
+                "end_s": t_before + (i + 1) * tf,
                 "planned_cost": float(plans[kind]["cost"]),
                 "executed_cost": res.cost_per_step[i] if i < len(res.cost_per_step) else None,
             }
             for i, kind in enumerate(kinds)
         ]
+        if weight_shifts is not None:
+            t_end = t_before + n * tf
+            before, after = weight_shifts
+            phases.insert(0, {
+                "kind": "weight_shift", "start_s": 0.0, "end_s": t_before,
+                "planned_cost": before.cost, "executed_cost": res.before_cost,
+            })  # fmt: skip
+            phases.append({
+                "kind": "weight_shift", "start_s": t_end, "end_s": t_end + after.t[-1],
+                "planned_cost": after.cost, "executed_cost": res.after_cost,
+            })  # fmt: skip
         return res, {
             "fell": res.fell,
             "fell_time": res.fell_time,
@@ -1045,6 +1096,7 @@ def walk(
             "phases": phases,
             "final_com_speed": speed,
             "stop_position_error": place,
+            "weight_shift_s": t_before,
             "settle_s": settle,
             "settle_cost": res.settle_cost,
             "zmp_tracking_error": {"rms": res.zmp_rms, "max": res.zmp_max, "unit": "m"},

@@ -20,14 +20,23 @@ def test_a_walk_from_standing_to_standing(tmp_path, capsys):
     assert main(argv + opts) == 0
     walk = records.read_walk(out)  # the schema of walk.json
     assert not walk["fell"] and walk["steps_completed"] == 4
-    assert [p["kind"] for p in walk["phases"]] == ["start", "periodic", "periodic", "stop"]
-    for i, p in enumerate(walk["phases"]):
-        assert p["start_s"] == i * 0.8 and p["end_s"] == (i + 1) * 0.8
+    kinds = ["weight_shift", "start", "periodic", "periodic", "stop", "weight_shift"]
+    assert [p["kind"] for p in walk["phases"]] == kinds
+    ends = np.cumsum([1.0, 0.8, 0.8, 0.8, 0.8, 1.0])  # 1 s of double support (the default)
+    for p, end in zip(walk["phases"], ends):
+        assert np.isclose(p["end_s"], end) and p["end_s"] > p["start_s"]
         assert p["executed_cost"] > 0 and p["planned_cost"] > 0
+    # both double-support phases re-checked with MuJoCo C (rule, footprints, limits)
+    for check in walk["double_support_check"].values():
+        assert check["dynamics_residual"] < 1e-8 and check["sole_pose_error"] < 1e-9
+        assert max(v for k, v in check.items() if k.endswith("_excess")) < 1e-8
+    for side in ("before", "after"):
+        share = io.read_npz(out / f"weight_shift_{side}.npz")["share"]
+        assert abs(share[-1 if side == "before" else 0]) < 1e-9  # right foot unloaded there
     # it comes to rest where the plan stops (generous bounds: a closed loop on any CPU)
     assert walk["stop_position_error"] < 0.05 and walk["final_com_speed"] < 0.1
     arrays = io.read_npz(out / "walk.npz")
-    assert np.isclose(arrays["time"][-1], 3.2 + walk["settle_s"], atol=0.01)  # 4 steps, settling
+    assert np.isclose(arrays["time"][-1], ends[-1] + walk["settle_s"], atol=0.01)
     assert walk["trials"] == [] and walk["trials_summary"]["n"] == 0
     assert walk["filmstrip"] is None and not (out / "filmstrip.png").exists()
 
