@@ -626,6 +626,7 @@ def cmd_walk(args) -> int:
             video = str(render_video(robot, a["qpos"], a["time"], out / "walk.gif"))
     res = {
         "case": case_dir.name,
+        "case_dir": str(case_dir),
         "startstop": str(folder),
         "stride": cfg["stride"],
         "width": cfg["width"],
@@ -643,7 +644,8 @@ def cmd_walk(args) -> int:
 
 
 def cmd_export(args) -> int:
-    """A case's best step on a uniform time grid for a controller: trajectory.csv / .npz."""
+    """A case's best step, or a whole walk, on a uniform time grid for a controller:
+    trajectory.csv / .npz."""
     if not args.rate > 0:
         raise InputError(f"--rate must be a sample rate > 0 Hz, got {args.rate}")
     _positive(args, "steps")
@@ -651,14 +653,19 @@ def cmd_export(args) -> int:
     out = Path(args.out) if args.out else case_dir / "export"
     out_folder(out, create=False)
     setup_jax(x64=True)
-    from jaxwalk.export import export_trajectory, write_export
+    from jaxwalk.export import export_trajectory, export_walk, write_export
 
-    arrays = export_trajectory(case_dir, rate=args.rate, steps=args.steps)
+    is_walk = (case_dir / "walk.json").is_file()
+    if is_walk:
+        arrays = export_walk(case_dir, rate=args.rate)
+    else:
+        arrays = export_trajectory(case_dir, rate=args.rate, steps=args.steps)
     out_folder(out)
     for path in write_export(arrays, out):
         print(path)
+    what = "the walk" if is_walk else f"{args.steps} step(s)"
     print(
-        f"exported {args.steps} step(s) of {case_dir}: {len(arrays['t'])} samples at "
+        f"exported {what} of {case_dir}: {len(arrays['t'])} samples at "
         f"{args.rate:g} Hz (columns: docs/results.md, 'trajectory.csv')"
     )
     return 0
@@ -869,13 +876,19 @@ def main(argv=None) -> int:
     ex = _command(
         sub,
         "export",
-        "write a case's best step on a uniform time grid for a controller: joint angles, rates, "
-        "accelerations, feed-forward torques, COM, COM velocity, ZMP and contact force, as CSV "
-        "and NPZ (columns in docs/results.md); a periodic case as consecutive mirrored steps",
+        "write a case's best step, or a whole walk from standing to standing, on a uniform time "
+        "grid for a controller: joint angles, rates, accelerations, feed-forward torques, COM, "
+        "COM velocity, ZMP and contact forces, as CSV and NPZ (columns in docs/results.md); a "
+        "periodic case as consecutive mirrored steps",
         "jaxwalk export results/paper/paper --rate 500 --steps 4",
         cmd_export,
     )
-    ex.add_argument("case_dir", metavar="CASE_DIR", help="a case folder (jaxwalk sweep)")
+    ex.add_argument(
+        "case_dir",
+        metavar="CASE_OR_WALK",
+        help="a case folder (jaxwalk sweep) or a walk folder (jaxwalk walk: the planned walk, "
+        "weight shifts included; --steps does not apply)",
+    )
     ex.add_argument("--rate", type=float, default=500.0, help="samples per second, Hz")
     ex.add_argument(
         "--steps", type=int, default=2, help="consecutive steps (1 for a fixed-configuration step)"

@@ -50,8 +50,8 @@ class WeightShift:
         tau: (K, 12) N m, leg order. wrench: (K, 2, 6) the floor's force (N) and torque (N m) on
             the left and the right sole at its sole point, world frame.
         zmp: (K, 2) m, the centre of pressure of both feet together (world = left sole frame).
-        com: (K, 3) m. share: (K,) the right foot's part of the total normal force.
-        cost: positive work of the joint torques, J (eq. 5, rectangle rule).
+        com, com_vel: (K, 3) m, m/s. share: (K,) the right foot's part of the total normal force.
+        cost: positive work of the joint torques, J (eq. 5, rectangle rule on the samples).
         unload: the side whose load goes to zero at the end ("right" before a start step) or
             rises from zero ("right" after a stop step: `into_standing`).
     """
@@ -64,6 +64,7 @@ class WeightShift:
     wrench: np.ndarray
     zmp: np.ndarray
     com: np.ndarray
+    com_vel: np.ndarray
     share: np.ndarray
     cost: float
     unload: str
@@ -249,12 +250,15 @@ def plan_weight_shift(
     into_standing: bool,
     constraints: Constraints = Constraints(),
     samples: int = 101,
+    times: np.ndarray | None = None,
 ) -> WeightShift:
     """A double-support phase from the pose ``q_from`` to ``q_to`` (whole-model qpos, both at
     rest, both soles on the same footprints in both), ``duration`` s. The right foot is
     unloaded along the way (``into_standing`` False: standing -> the start step's first pose,
     all weight on the left foot at the end) or loaded (``into_standing`` True: the stop step's
-    last pose -> standing). Raises ValueError where no split within the contact limits exists.
+    last pose -> standing). Sampled at ``samples`` uniform times from 0 to ``duration``, or at
+    ``times`` (increasing, within [0, duration]). Raises ValueError where no split within the
+    contact limits exists.
     """
     m = robot.mj_model
     d = mujoco.MjData(m)
@@ -282,7 +286,7 @@ def plan_weight_shift(
         q[3:7] = quat
         return feet_on(m, d, robot, q, feet)
 
-    t = np.linspace(0.0, duration, samples)
+    t = np.linspace(0.0, duration, samples) if times is None else np.asarray(times, float)
     h = 1e-3 * duration
     qpos, qvel, qacc = [], [], []
     guess = np.array(q_from, float)
@@ -299,8 +303,9 @@ def plan_weight_shift(
     qpos, qvel, qacc = np.array(qpos), np.array(qvel), np.array(qacc)
     # At both ends the minimum-jerk profile has zero rate and acceleration and the feet are
     # fixed, so every joint is exactly at rest there (the one-sided difference is not).
-    qvel[[0, -1]] = 0.0
-    qacc[[0, -1]] = 0.0
+    ends = (t <= 0.0) | (t >= duration)
+    qvel[ends] = 0.0
+    qacc[ends] = 0.0
 
     c = constraints
     rear, front, half = robot.sole_rect
@@ -309,7 +314,8 @@ def plan_weight_shift(
     tau_scale = 0.5 * (hi - lo)
     base = np.setdiff1d(np.arange(m.nv), robot.leg_dofs)  # free flyer (and locked joints)
     weight = robot.mass * G
-    taus, wrenches, zmps, coms, shares = [], [], [], [], []
+    taus, wrenches, zmps, coms, com_vels, shares = [], [], [], [], [], []
+    jc = np.zeros((3, m.nv))
     for i, ti in enumerate(t):
         d.qpos[:], d.qvel[:], d.qacc[:] = qpos[i], qvel[i], qacc[i]
         mujoco.mj_inverse(m, d)
@@ -342,13 +348,13 @@ def plan_weight_shift(
         f = wr[:, :3].sum(0)
         n = sum(wr[k, 3:] + np.cross(feet[s][0], wr[k, :3]) for k, s in enumerate(SIDES))
         zmps.append(np.array([-n[1] / f[2], n[0] / f[2]]))
-        mujoco.mj_comPos(m, d)
+        mujoco.mj_jacSubtreeCom(m, d, jc, body)
         coms.append(d.subtree_com[body].copy())
+        com_vels.append(jc @ qvel[i])
         shares.append(wr[1, 2] / f[2])
     taus = np.array(taus)
     power = np.maximum(taus * qvel[:, robot.leg_dofs], 0.0).sum(1)
-    dt = t[1] - t[0]
-    cost = float(np.sum(power[:-1]) * dt)
+    cost = float(np.sum(power[:-1] * np.diff(t)))
     return WeightShift(
         t=t,
         qpos=qpos,
@@ -358,6 +364,7 @@ def plan_weight_shift(
         wrench=np.array(wrenches),
         zmp=np.array(zmps),
         com=np.array(coms),
+        com_vel=np.array(com_vels),
         share=np.array(shares),
         cost=cost,
         unload="right",
@@ -419,17 +426,22 @@ def for_walk(
     stop: dict,
     duration: float,
     constraints: Constraints = Constraints(),
+    times: tuple[np.ndarray | None, np.ndarray | None] = (None, None),
 ) -> tuple[WeightShift, WeightShift]:
     """The two weight shifts of a stand-to-stand walk, each ``duration`` s, in the frames of
     the steps they join: from standing (both soles where the start step's first sample has
     them, the COM over the midpoint between them) into the start step's first pose, and from
     the stop step's last pose back to standing (the COM over the midpoint of its soles).
-    ``start``, ``stop``: best.npz-like plans of the start and stop steps (at rest at those ends).
+    ``start``, ``stop``: best.npz-like plans of the start and stop steps (at rest at those ends);
+    ``times``: where to sample each phase (`plan_weight_shift`; default 101 uniform samples).
     """
     m = robot.mj_model
     d = mujoco.MjData(m)
     out = []
-    for q, into_standing in ((start["qpos"][0], False), (stop["qpos"][-1], True)):
+    for q, into_standing, at in (
+        (start["qpos"][0], False, times[0]),
+        (stop["qpos"][-1], True, times[1]),
+    ):
         q = np.asarray(q, float)
         d.qpos[:] = q
         mujoco.mj_kinematics(m, d)
@@ -438,7 +450,12 @@ def for_walk(
         ends = (q, standing) if into_standing else (standing, q)
         out.append(
             plan_weight_shift(
-                robot, *ends, duration, into_standing=into_standing, constraints=constraints
+                robot,
+                *ends,
+                duration,
+                into_standing=into_standing,
+                constraints=constraints,
+                times=at,
             )
         )
     return out[0], out[1]

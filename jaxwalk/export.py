@@ -1,4 +1,5 @@
-"""Trajectory export for a controller: a case's best step on a uniform time grid (CSV and NPZ).
+"""Trajectory export for a controller: a case's best step, or a whole walk from standing to
+standing, on a uniform time grid (CSV and NPZ).
 
 A periodic case is exported as ``steps`` consecutive steps: even steps are the stored
 left-stance step on the left sole at (step * stride, 0), odd steps its mirror image on the right
@@ -6,8 +7,13 @@ sole at (step * stride, -width), as `simulate` walks them. A fixed-configuration
 step. Samples lie at t = i / rate from 0 to steps * step_time (inclusive where it falls on the
 grid); a sample exactly at a support change belongs to the step that starts there.
 
+A walk (a `jaxwalk walk` folder) is exported as it was planned: the weight shift in double
+support, the start step, its periodic steps, the stop step and the weight shift back, on the
+same footprints.
+
 Everything comes from the spline and the stance inverse dynamics (`dynamics.stance_dynamics`,
-re-checked against MuJoCo C by `jaxwalk verify`), evaluated at the export's own times, so no
+re-checked against MuJoCo C by `jaxwalk verify`), or for the double support from its plan
+(`double_support`, re-checked by its `check`), evaluated at the export's own times, so no
 quantity is interpolated. The columns are documented in `COLUMNS` (and docs/results.md).
 """
 
@@ -28,9 +34,9 @@ from jaxwalk.robot import load_robot
 _S = np.diag([1.0, -1.0, 1.0])  # the left/right mirror (reflection of y)
 
 COLUMNS = (
-    ("t", "s", "time from the start of the first exported step"),
-    ("step", "", "step index, 0 first"),
-    ("stance", "", "0: left sole in contact, 1: right sole"),
+    ("t", "s", "time from the start of the first exported step (of a walk: its start)"),
+    ("step", "", "step index, 0 first (a walk's weight shifts: the step they join)"),
+    ("stance", "", "0: left sole in contact, 1: right sole, 2: both (double support)"),
     ("q_<joint>", "rad", "joint angle, one column per leg joint (robot.leg_joints order)"),
     ("qd_<joint>", "rad/s", "joint rate"),
     ("qdd_<joint>", "rad/s^2", "joint acceleration"),
@@ -39,6 +45,12 @@ COLUMNS = (
     ("com_vx, com_vy, com_vz", "m/s", "centre-of-mass velocity, world"),
     ("zmp_x, zmp_y", "m", "zero-moment point, world, on the floor"),
     ("force_x, force_y, force_z", "N", "contact force on the stance sole, world"),
+    (
+        "force_other_x, force_other_y, force_other_z",
+        "N",
+        "contact force on the other sole, world: zero but in double support, where `force` is "
+        "the sole of the step's stance foot and this the other",
+    ),
 )
 
 
@@ -100,6 +112,112 @@ def export_trajectory(case_dir, *, rate: float, steps: int) -> dict[str, np.ndar
         "com_vel": com_vel,
         "zmp": zmp,
         "force": force,
+        "force_other": np.zeros_like(force),
+        "joints": np.array(robot.leg_joints),
+    }
+
+
+def export_walk(walk_dir, *, rate: float) -> dict[str, np.ndarray]:
+    """The arrays of `COLUMNS` for a whole planned walk (a `jaxwalk walk` folder): the phases
+    of its walk.json, each from its own plan, on the walk's footprints.
+
+    Raises:
+        InputError: a folder that is not a walk, or one whose case folders are gone.
+    """
+    from jaxwalk import double_support
+
+    walk_dir = Path(walk_dir)
+    walk = records.read_walk(walk_dir)
+    where = walk_dir / "walk.json"
+    if "case_dir" not in walk:
+        raise io.InputError(f"{where}: missing key 'case_dir' (written by an older jaxwalk walk)")
+    case_dir = Path(walk["case_dir"])
+    run = records.read_run(case_dir)
+    case = CaseConfig.from_dict(run["config"], source=str(case_dir / "run.json"))
+    robot = load_robot(case.robot)
+    folder = Path(walk["startstop"])
+    plans = {"periodic": case_dir}
+    for kind in ("start", "stop"):
+        plans[kind] = folder / f"{case.name}_{kind}"
+    ctrl = {k: io.read_npz(d / "best.npz", ("ctrl",))["ctrl"] for k, d in plans.items()}
+    kinds = [p["kind"] for p in walk["phases"]]
+    spans = [(p["start_s"], p["end_s"]) for p in walk["phases"]]
+    t_end = spans[-1][1]
+    n = int(np.floor(t_end * rate + 1e-9)) + 1
+    t = np.arange(n) / rate
+    phase = np.minimum(
+        np.searchsorted([a for a, _ in spans], t + 1e-12, side="right") - 1, len(kinds) - 1
+    )
+    steps_in = [k for k in kinds if k != "weight_shift"]
+    n_steps = len(steps_in)
+    tf = case.step_time
+    parts = []
+    step_of = []  # the step (footprints, frame) of each phase
+    k = 0
+    for kind in kinds:
+        step_of.append(min(k, n_steps - 1))
+        if kind != "weight_shift":
+            k += 1
+    shifts_at = [
+        t[phase == i] - spans[i][0] for i, kind in enumerate(kinds) if kind == "weight_shift"
+    ]
+    shifts = ()
+    if len(shifts_at) == 2:
+        start = io.read_npz(plans["start"] / "best.npz", ("qpos",))
+        stop = io.read_npz(plans["stop"] / "best.npz", ("qpos",))
+        duration = walk.get("weight_shift_s", spans[0][1] - spans[0][0])
+        shifts = double_support.for_walk(
+            robot, start, stop, duration, case.constraints,
+            times=tuple(np.clip(a, 0.0, duration) for a in shifts_at),
+        )  # fmt: skip
+    # The steps' joint states from their splines, and their dynamics in one batch (one shape).
+    states = {}
+    for i, kind in enumerate(kinds):
+        if kind != "weight_shift":
+            s = np.clip(t[phase == i] - spans[i][0], 0.0, spans[i][1] - spans[i][0])
+            states[i] = [np.array(a) for a in spline.evaluate_at(jnp.asarray(ctrl[kind]), s, tf)]
+    order = sorted(states)
+    joint = [np.concatenate([states[i][j] for i in order]) for j in range(3)]
+    dyn = [np.array(a) for a in _plan_at(robot, *joint)]  # tau, force, zmp, com, com_vel
+    cuts = np.cumsum([len(states[i][0]) for i in order])[:-1]
+    dyn = {i: [np.split(a, cuts)[n] for a in dyn] for n, i in enumerate(order)}
+    shift_iter = iter(shifts)
+    for i, kind in enumerate(kinds):
+        if kind == "weight_shift":
+            w = next(shift_iter)
+            part = {
+                "q": w.qpos[:, robot.leg_qpos], "qd": w.qvel[:, robot.leg_dofs],
+                "qdd": w.qacc[:, robot.leg_dofs], "tau": w.tau, "com": w.com,
+                "com_vel": w.com_vel, "zmp": w.zmp, "force": w.wrench[:, 0, :3],
+                "force_other": w.wrench[:, 1, :3],
+            }  # fmt: skip
+        else:
+            tau, force, zmp, com, com_vel = dyn[i]
+            q, qd, qdd = states[i]
+            part = {
+                "q": q, "qd": qd, "qdd": qdd, "tau": tau, "com": com, "com_vel": com_vel,
+                "zmp": zmp, "force": force, "force_other": np.zeros_like(force),
+            }  # fmt: skip
+        parts.append(part)
+    out = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+    step = np.concatenate([np.full(len(p["q"]), step_of[i]) for i, p in enumerate(parts)])
+    odd = step % 2 == 1
+    for key in ("q", "qd", "qdd", "tau"):
+        out[key][odd] = robot.mirror(out[key][odd])
+    for key in ("force", "force_other", "com", "com_vel"):
+        out[key][odd] = out[key][odd] @ _S
+    out["zmp"][odd, 1] *= -1.0
+    offset = np.stack([step * case.stride, -case.width * odd, np.zeros(n)], -1)
+    out["com"] = out["com"] + offset
+    out["zmp"] = out["zmp"] + offset[:, :2]
+    double = np.concatenate(
+        [np.full(len(p["q"]), kinds[i] == "weight_shift") for i, p in enumerate(parts)]
+    )
+    return {
+        "t": t,
+        "step": step,
+        "stance": np.where(double, 2, odd.astype(int)),
+        **out,
         "joints": np.array(robot.leg_joints),
     }
 
@@ -109,14 +227,24 @@ def _header(joints) -> list[str]:
     for prefix in ("q", "qd", "qdd", "tau"):
         names += [f"{prefix}_{j}" for j in joints]
     names += ["com_x", "com_y", "com_z", "com_vx", "com_vy", "com_vz", "zmp_x", "zmp_y"]
-    return names + ["force_x", "force_y", "force_z"]
+    return names + [
+        "force_x",
+        "force_y",
+        "force_z",
+        "force_other_x",
+        "force_other_y",
+        "force_other_z",
+    ]
 
 
 def write_export(arrays: dict[str, np.ndarray], out: Path) -> list[Path]:
     """trajectory.csv (one row per sample, `_header` columns) and trajectory.npz, atomically."""
     table = np.column_stack(
         [arrays["t"], arrays["step"], arrays["stance"]]
-        + [arrays[k] for k in ("q", "qd", "qdd", "tau", "com", "com_vel", "zmp", "force")]
+        + [
+            arrays[k]
+            for k in ("q", "qd", "qdd", "tau", "com", "com_vel", "zmp", "force", "force_other")
+        ]
     )
     header = ",".join(_header(arrays["joints"]))
     lines = [header] + [

@@ -217,6 +217,7 @@ class StandToStandRecord(TypedDict):
     with its ``seed``), ``trials_summary`` and ``settings``."""
 
     case: str
+    case_dir: NotRequired[str]  # the periodic case's folder, as given (newer files)
     startstop: str
     stride: Number
     width: Number

@@ -71,14 +71,16 @@ def test_csv_and_npz_hold_the_same_samples(tmp_path, capsys):
     )
     lines = (tmp_path / "trajectory.csv").read_text().splitlines()
     header = lines[0].split(",")
-    assert header[:4] == ["t", "step", "stance", "q_left_hip_yaw"] and header[-1] == "force_z"
-    assert len(header) == 3 + 4 * 12 + 3 + 3 + 2 + 3
+    assert header[:4] == ["t", "step", "stance", "q_left_hip_yaw"]
+    assert header[-4:] == ["force_z", "force_other_x", "force_other_y", "force_other_z"]
+    assert len(header) == 3 + 4 * 12 + 3 + 3 + 2 + 3 + 3
     table = np.loadtxt(tmp_path / "trajectory.csv", delimiter=",", skiprows=1)
     npz = io.read_npz(tmp_path / "trajectory.npz")
     assert len(table) == len(npz["t"]) == 321  # 1.6 s at 200 Hz, both ends
     np.testing.assert_allclose(table[:, 0], npz["t"], atol=1e-6)
     np.testing.assert_allclose(table[:, 3:15], npz["q"], rtol=1e-8, atol=1e-12)
-    np.testing.assert_allclose(table[:, -3:], npz["force"], rtol=1e-8)
+    np.testing.assert_allclose(table[:, -6:-3], npz["force"], rtol=1e-8)
+    assert not table[:, -3:].any()  # one sole on the floor throughout
     assert list(npz["joints"])[0] == "left_hip_yaw"
 
 

@@ -4,6 +4,7 @@ and stop steps (results/startstop)."""
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from jaxwalk import io, records
 from jaxwalk.cli import main
@@ -11,13 +12,19 @@ from jaxwalk.cli import main
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 
 
-def test_a_walk_from_standing_to_standing(tmp_path, capsys):
-    out = tmp_path / "walk"
+@pytest.fixture(scope="module")
+def two_step_walk(tmp_path_factory):
+    out = tmp_path_factory.mktemp("walk")
     argv = ["walk", str(RESULTS / "paper" / "paper"), "--startstop", str(RESULTS / "startstop")]
     # no filmstrip: in this process mujoco was imported before MUJOCO_GL=egl could be set, and
     # a second offscreen context after a failed GLFW one can abort the process
     opts = ["--steps", "2", "--trials", "0", "--no-filmstrip", "--out", str(out)]
     assert main(argv + opts) == 0
+    return out
+
+
+def test_a_walk_from_standing_to_standing(two_step_walk):
+    out = two_step_walk
     walk = records.read_walk(out)  # the schema of walk.json
     assert not walk["fell"] and walk["steps_completed"] == 4
     kinds = ["weight_shift", "start", "periodic", "periodic", "stop", "weight_shift"]
@@ -48,3 +55,27 @@ def test_a_walk_needs_its_start_and_stop_steps(tmp_path, capsys):
     assert len(err) == 1 and "paper_start: missing run.json" in err[0]
     assert "jaxwalk startstop" in err[0]
     assert not (tmp_path / "w").exists()
+
+
+def test_the_planned_walk_exports_as_one_trajectory(two_step_walk, tmp_path):
+    """export on a walk folder: weight shift (both feet), start, 2 periodic, stop, weight shift,
+    on the walk's footprints, continuous across every phase change, from standing over the
+    midpoint of the first footprints to standing over the midpoint of the last."""
+    assert main(["export", str(two_step_walk), "--rate", "100", "--out", str(tmp_path)]) == 0
+    a = io.read_npz(tmp_path / "trajectory.npz")
+    assert len(a["t"]) == 521  # 1 + 3.2 + 1 s at 100 Hz, both ends
+    changes = np.flatnonzero(np.diff(a["stance"]) != 0) + 1
+    np.testing.assert_allclose(a["t"][changes], [1.0, 1.8, 2.6, 3.4, 4.2], atol=1e-9)
+    assert [int(a["stance"][i]) for i in [0, *changes]] == [2, 0, 1, 0, 1, 2]
+    assert list(np.unique(a["step"])) == [0, 1, 2, 3]
+    dt = 0.01
+    for i in changes[[0, -1]]:  # into and out of double support: at rest, nothing jumps
+        for key, rate in (("q", "qd"), ("qd", "qdd"), ("com", "com_vel")):
+            jump = np.abs(a[key][i] - a[key][i - 1]).max()
+            assert jump <= 1.5 * dt * np.abs(a[rate][i - 1 : i + 1]).max() + 1e-9, (key, i)
+    weight = (a["force"] + a["force_other"])[:, 2]
+    np.testing.assert_allclose(weight[[0, -1]], 50.0 * 9.81, rtol=1e-6)  # biped12, at rest
+    single = a["stance"] < 2
+    assert not a["force_other"][single].any()
+    np.testing.assert_allclose(a["com"][0][:2], [0.0, -0.09], atol=1e-9)
+    np.testing.assert_allclose(a["com"][-1][:2], [0.9, -0.09], atol=1e-9)
