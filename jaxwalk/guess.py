@@ -115,9 +115,38 @@ def _pelvis_box(problem: Problem, swing_x: float, at_rest: bool = False):
         if x_hi - x_lo < 0.04:  # feet nearly side by side
             x_lo, x_hi = (x_lo + x_hi) / 2 - 0.02, (x_lo + x_hi) / 2 + 0.02
         y_lo, y_hi = -c.width / 2 - 0.02, -c.width / 2 + 0.02
-    lo = np.array([x_lo, y_lo, z_top - 0.12, -0.08, -0.08, -0.08])
+    z_lo = _lowest_height(problem, swing_x, (x_lo + x_hi) / 2, (y_lo + y_hi) / 2, z_top)
+    lo = np.array([x_lo, y_lo, z_lo, -0.08, -0.08, -0.08])
     hi = np.array([x_hi, y_hi, z_top - 0.02, 0.08, 0.08, 0.08])
     return lo, hi
+
+
+def _lowest_height(problem: Problem, swing_x: float, x: float, y: float, z_top: float) -> float:
+    """The bottom of the random pelvis heights: z_top - 0.12 m, or the lowest height on a 5 mm
+    grid up to z_top - 0.02 m at which the IK puts both soles flat on their footprints with
+    the pelvis level over (x, y), where that is higher. A robot whose joint ranges stop it
+    crouching that deep (Berkeley Humanoid's ankles: 0.52 rad of dorsiflexion) then draws its
+    heights where its legs reach, not mostly where no start can stand (biped12 reaches the
+    whole range: its box is unchanged)."""
+    zs = np.arange(z_top - 0.12, z_top - 0.02 + 1e-9, 0.005)
+    swing = np.array([swing_x, -problem.case.width, 0.0])
+    xyz = np.stack([np.full_like(zs, x), np.full_like(zs, y), zs], -1)
+    with jax.ensure_compile_time_eval():  # constants of the robot and the gait, also in a jit
+        ok = np.asarray(_level_ik_errors(problem, xyz, swing)) < 1e-4
+    return float(zs[np.argmax(ok)]) if ok.any() else float(zs[0])
+
+
+@functools.partial(jax.jit, static_argnames=("problem",))
+def _level_ik_errors(problem: Problem, xyz, swing):
+    """IK residuals (K,) with the pelvis level at the positions xyz (K, 3) and the swing sole
+    flat at `swing` (3,)."""
+    seed = _initial_q(problem, xyz.dtype)
+    level = _rpy_matrix(jnp.zeros(3, xyz.dtype))
+
+    def err(p):
+        return solve_ik(problem, seed, tuple(p), level, tuple(swing))[1]
+
+    return jax.vmap(err)(xyz)
 
 
 @functools.cache
@@ -153,11 +182,13 @@ def _hip_height(robot) -> float:
 
 
 def _initial_q(problem: Problem, dtype):
-    """A bent-knee seed for the IK: knees and pitch joints bent, others at mid-range."""
+    """A bent-knee seed for the IK: the knees bent by 0.6 rad, every other joint at 0 (inside
+    its range). A knee is a joint named so, or one whose range starts at 0 (it bends one way
+    only: a robot that names its knee `KFE`); a straight knee is a singular seed."""
     lo, hi = problem.angle_limit.T
     q = np.clip(np.zeros(12), lo + 1e-3, hi - 1e-3)
     for k, n in enumerate(problem.robot.leg_joints):
-        if "knee" in n:
+        if "knee" in n.lower() or abs(lo[k]) < 1e-9 < hi[k]:
             q[k] = np.clip(0.6, lo[k], hi[k])
     return jnp.asarray(q, dtype)
 

@@ -7,6 +7,7 @@ is described in assets/README.md and docs/robot.md.
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import io
 import tomllib
@@ -196,6 +197,19 @@ def _check_keys(table, allowed, file, where):
             raise RobotError(f"{file}: unknown key '{where}{k}' (allowed: {sorted(allowed)})")
 
 
+def _without_contacts(model: mujoco.MjModel) -> mujoco.MjModel:
+    """A copy of the model whose geoms collide with nothing, for MJX: the optimisation never
+    collides (the contact wrench is solved for), and MJX refuses some geom pairs that MuJoCo
+    collides (Menagerie's cylinder-on-box feet, for example)."""
+    m = copy.deepcopy(model)
+    m.geom_contype[:] = 0
+    m.geom_conaffinity[:] = 0
+    if m.npair:  # explicit <pair>s pointed at a geom that collides with nothing
+        m.pair_geom1[:] = m.pair_geom2[:] = 0
+    m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    return m
+
+
 def load_robot(name_or_path="biped12") -> Robot:
     """Load a robot by name (a folder under assets/) or by the path of its robot.toml.
 
@@ -218,7 +232,7 @@ def load_robot(name_or_path="biped12") -> Robot:
         spec_path=file,
         mjcf_path=mjcf,
         mj_model=model,
-        mjx_model=mjx.put_model(model),
+        mjx_model=mjx.put_model(_without_contacts(model)),
         leg_joints=tuple(names),
         leg_qpos=model.jnt_qposadr[jids].astype(int),
         leg_dofs=model.jnt_dofadr[jids].astype(int),
