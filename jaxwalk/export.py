@@ -117,6 +117,18 @@ def export_trajectory(case_dir, *, rate: float, steps: int) -> dict[str, np.ndar
     }
 
 
+def _found(walk_dir: Path, given: str) -> Path:
+    """A folder walk.json names as it was given to `jaxwalk walk` (relative to where that ran):
+    as is, or relative to the walk folder or any folder above it, whichever exists first."""
+    path = Path(given)
+    if path.is_absolute() or path.is_dir():
+        return path
+    for base in (walk_dir, *walk_dir.resolve().parents):
+        if (base / path).is_dir():
+            return base / path
+    return path  # missing: read_run names it
+
+
 def export_walk(walk_dir, *, rate: float) -> dict[str, np.ndarray]:
     """The arrays of `COLUMNS` for a whole planned walk (a `jaxwalk walk` folder): the phases
     of its walk.json, each from its own plan, on the walk's footprints.
@@ -131,11 +143,11 @@ def export_walk(walk_dir, *, rate: float) -> dict[str, np.ndarray]:
     where = walk_dir / "walk.json"
     if "case_dir" not in walk:
         raise io.InputError(f"{where}: missing key 'case_dir' (written by an older jaxwalk walk)")
-    case_dir = Path(walk["case_dir"])
+    case_dir = _found(walk_dir, walk["case_dir"])
     run = records.read_run(case_dir)
     case = CaseConfig.from_dict(run["config"], source=str(case_dir / "run.json"))
     robot = load_robot(case.robot)
-    folder = Path(walk["startstop"])
+    folder = _found(walk_dir, walk["startstop"])
     plans = {"periodic": case_dir}
     for kind in ("start", "stop"):
         plans[kind] = folder / f"{case.name}_{kind}"

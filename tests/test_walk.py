@@ -79,3 +79,33 @@ def test_the_planned_walk_exports_as_one_trajectory(two_step_walk, tmp_path):
     assert not a["force_other"][single].any()
     np.testing.assert_allclose(a["com"][0][:2], [0.0, -0.09], atol=1e-9)
     np.testing.assert_allclose(a["com"][-1][:2], [0.9, -0.09], atol=1e-9)
+
+
+def test_bad_walk_and_export_options_are_refused_in_one_line(tmp_path, capsys):
+    argv = ["walk", str(RESULTS / "paper" / "paper"), "--startstop", str(RESULTS / "startstop")]
+    assert main(argv + ["--weight-shift", "-1", "--out", str(tmp_path / "w")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--weight-shift must be >= 0 s" in err[0]
+    assert not (tmp_path / "w").exists()
+    # a walk.json from before case_dir was recorded: named, nothing written
+    old = tmp_path / "old_walk"
+    old.mkdir()
+    walk = io.read_json(RESULTS / "startstop" / "walk" / "walk.json")
+    del walk["case_dir"]
+    io.write_json(old / "walk.json", walk)
+    assert main(["export", str(old), "--out", str(tmp_path / "e")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "walk.json: missing key 'case_dir'" in err[0]
+    assert not (tmp_path / "e").exists()
+
+
+def test_the_committed_walk_exports_from_any_folder(tmp_path, monkeypatch):
+    """walk.json names its case and start/stop folders as they were given (relative to the
+    repository root there); export finds them from the walk folder, wherever it runs."""
+    monkeypatch.chdir(tmp_path)
+    walk = RESULTS / "startstop" / "walk"
+    assert main(["export", str(walk), "--rate", "20", "--out", str(tmp_path / "e")]) == 0
+    a = io.read_npz(tmp_path / "e" / "trajectory.npz")
+    end = records.read_walk(walk)["phases"][-1]["end_s"]
+    assert len(a["t"]) == int(np.floor(end * 20 + 1e-9)) + 1
+    assert a["stance"][0] == 2 and a["stance"][-1] == 2
