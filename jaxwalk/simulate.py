@@ -1160,6 +1160,10 @@ def _render_model(robot: Robot) -> mujoco.MjModel:
     floor.size = [0.0, 0.0, 0.05]
     floor.material = "jaxwalk_checker"
     floor.contype = floor.conaffinity = 0
+    if not spec.lights:  # Menagerie keeps its lights in the scene file: light it from above
+        light = spec.worldbody.add_light()
+        light.type = mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
+        light.pos, light.dir = [0.0, 0.0, 3.0], [0.0, 0.0, -1.0]
     return spec.compile()
 
 
@@ -1182,17 +1186,20 @@ def _render_frames(
         ) from e
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-    cam.distance, cam.azimuth, cam.elevation = 2.6, 100.0, -8.0
     images = []
     try:
         d.qpos[:] = qpos[pick[len(pick) // 2]]
         mujoco.mj_forward(m, d)
-        cam.lookat[:] = [d.qpos[0], d.qpos[1], 0.5]
+        # Framed for the robot's size: biped12's pelvis at 0.88 m gives distance 2.6 m.
+        size = max(float(d.xpos[robot.root_body, 2]), 0.1)
+        cam.distance, cam.azimuth, cam.elevation = 2.95 * size, 100.0, -8.0
+        aim = 0.57 * size
+        cam.lookat[:] = [d.qpos[0], d.qpos[1], aim]
         for i in pick:
             d.qpos[:] = qpos[i]
             mujoco.mj_forward(m, d)
             if follow:
-                cam.lookat[:] = [d.qpos[0], d.qpos[1], 0.5]
+                cam.lookat[:] = [d.qpos[0], d.qpos[1], aim]
             renderer.update_scene(d, camera=cam)
             images.append(renderer.render().copy())
     finally:
