@@ -52,8 +52,8 @@ class WeightShift:
         zmp: (K, 2) m, the centre of pressure of both feet together (world = left sole frame).
         com, com_vel: (K, 3) m, m/s. share: (K,) the right foot's part of the total normal force.
         cost: positive work of the joint torques, J (eq. 5, rectangle rule on the samples).
-        unload: the side whose load goes to zero at the end ("right" before a start step) or
-            rises from zero ("right" after a stop step: `into_standing`).
+        into_standing: the right foot's load rises from zero (after a stop step) instead of
+            falling to zero (before a start step).
     """
 
     t: np.ndarray
@@ -67,7 +67,6 @@ class WeightShift:
     com_vel: np.ndarray
     share: np.ndarray
     cost: float
-    unload: str
     into_standing: bool
 
     def as_plan(self) -> dict[str, np.ndarray]:
@@ -88,6 +87,11 @@ def _sole(m, d, robot: Robot, side: str) -> tuple[np.ndarray, np.ndarray]:
     p = robot.sole[side]
     rot = d.xmat[p.body].reshape(3, 3)
     return d.xpos[p.body] + rot @ p.offset, rot @ p.rot
+
+
+def _footprints(m, d, robot: Robot) -> dict:
+    """{side: (position, frame)} of both soles as they stand now (copies; after mj_kinematics)."""
+    return {s: tuple(a.copy() for a in _sole(m, d, robot, s)) for s in SIDES}
 
 
 def _rot_err(target: np.ndarray, rot: np.ndarray) -> np.ndarray:
@@ -264,7 +268,7 @@ def plan_weight_shift(
     d = mujoco.MjData(m)
     d.qpos[:] = q_from
     mujoco.mj_kinematics(m, d)
-    feet = {s: tuple(a.copy() for a in _sole(m, d, robot, s)) for s in SIDES}
+    feet = _footprints(m, d, robot)
     d.qpos[:] = q_to
     mujoco.mj_kinematics(m, d)
     for s in SIDES:
@@ -367,7 +371,6 @@ def plan_weight_shift(
         com_vel=np.array(com_vels),
         share=np.array(shares),
         cost=cost,
-        unload="right",
         into_standing=into_standing,
     )
 
@@ -380,8 +383,7 @@ def check(robot: Robot, ws: WeightShift, constraints: Constraints = Constraints(
     d = mujoco.MjData(m)
     d.qpos[:] = ws.qpos[0]
     mujoco.mj_kinematics(m, d)
-    feet = {s: _sole(m, d, robot, s) for s in SIDES}
-    feet = {s: (p.copy(), r.copy()) for s, (p, r) in feet.items()}
+    feet = _footprints(m, d, robot)
     dyn, foot, cop, fric, unil = 0.0, 0.0, 0.0, 0.0, 0.0
     c = constraints
     rear, front, half = robot.sole_rect
@@ -445,7 +447,7 @@ def for_walk(
         q = np.asarray(q, float)
         d.qpos[:] = q
         mujoco.mj_kinematics(m, d)
-        feet = {s: tuple(a.copy() for a in _sole(m, d, robot, s)) for s in SIDES}
+        feet = _footprints(m, d, robot)
         standing = standing_pose(robot, q, feet, 0.5 * (feet["left"][0] + feet["right"][0])[:2])
         ends = (q, standing) if into_standing else (standing, q)
         out.append(
