@@ -19,6 +19,7 @@ import numpy as np
 
 from jaxwalk import io
 from jaxwalk.dynamics import stance_dynamics
+from jaxwalk.io import InputError
 from jaxwalk.robot import load_robot
 
 
@@ -177,12 +178,38 @@ def peer_starts(config: str, starts: int):
     return problem, np.asarray(problem.x_of(ctrl))
 
 
+POLISH = "ipopt-from-jaxwalk"
+"""The peer that starts IPOPT at jaxwalk's final point and multipliers of each start: a local
+minimum that IPOPT accepts stops it at once; a point that is not one, IPOPT lowers."""
+
+
+def check_polish_inputs(folder: Path, starts: int, solvers) -> None:
+    """Refuse ipopt-from-jaxwalk where jaxwalk's points of the starts are neither in `folder`
+    nor solved before it in the same run (InputError naming the first missing file)."""
+    solvers = list(solvers)
+    if POLISH not in solvers or "jaxwalk" in solvers[: solvers.index(POLISH)]:
+        return
+    missing = [i for i in range(starts) if not (Path(folder) / f"jaxwalk_{i}.npz").is_file()]
+    if missing:
+        raise InputError(
+            f"{Path(folder) / f'jaxwalk_{missing[0]}.npz'}: missing; --solvers {POLISH} starts "
+            "from jaxwalk's final points (put jaxwalk before it in --solvers)"
+        )
+
+
 def _solve_peer(problem, x, solver: str, path: Path, max_time: float, hessian: str) -> None:
     """One start by an outside solver, written to path (atomically) when it finishes."""
     from jaxwalk import peers
 
     if solver == "ipopt":
         r = peers.ipopt(problem, x, max_time=max_time, hessian=hessian)
+    elif solver == POLISH:  # IPOPT from jaxwalk's final point of the same start
+        i = int(path.stem.rsplit("_", 1)[1])
+        own = io.read_npz(path.parent / f"jaxwalk_{i}.npz")
+        r = peers.ipopt(
+            problem, own["x"], max_time=max_time, hessian=hessian,
+            multipliers=(own["lam_eq"], own["lam_in"]),
+        )  # fmt: skip
     else:
         r = peers.slsqp(problem, x, max_time=max_time)
     print(f"  {path.stem}: {r.status}, {r.iterations} iterations, {r.time_s:.0f} s", flush=True)
@@ -196,7 +223,7 @@ def _solve_peer(problem, x, solver: str, path: Path, max_time: float, hessian: s
         time_s=r.time_s,
         status=r.status,
         max_time=max_time,
-        hessian=hessian if solver == "ipopt" else "",
+        hessian=hessian if solver != "slsqp" else "",
     )
 
 
@@ -234,7 +261,7 @@ def run_peer(
     todo = [i for i in range(len(x0)) if not (folder / f"{solver}_{i}.npz").is_file()]
     if not todo:
         return
-    exact = solver == "ipopt" and hessian == "exact"
+    exact = solver != "slsqp" and hessian == "exact"
     if jobs == 1:
         peers.compile_functions(problem, x0[0], hessian=exact)
         for i in todo:
@@ -315,6 +342,7 @@ def bench_peers(
     from jaxwalk import search
 
     folder = Path(out)
+    check_polish_inputs(folder, starts, solvers)
     folder.mkdir(parents=True, exist_ok=True)
     problem, x0 = peer_starts(config, starts)
     for s in solvers:
@@ -362,7 +390,7 @@ def bench_peers(
                     "cpu_s": float(d["time_s"]),
                     "status": str(d["status"]),
                     "capped_at_s": float(d["max_time"]) or None,
-                    **({"hessian": str(d["hessian"])} if s == "ipopt" and "hessian" in d else {}),
+                    **({"hessian": str(d["hessian"])} if s != "slsqp" and "hessian" in d else {}),
                 }
             )
         n_cert = sum(p["certified"] for p in per)
@@ -412,10 +440,14 @@ def _peers_markdown(res: dict) -> str:
         if s == "jaxwalk" or not per:
             continue
         caps = sorted({p["capped_at_s"] for p in per if p["capped_at_s"]})
-        how = {
-            "ipopt": "exact sparse Jacobians, "
+        ipopt_how = (
+            "exact sparse Jacobians, "
             + "/".join(sorted({p.get("hessian", "limited-memory") for p in per}))
-            + " Hessian, tol 1e-8",
+            + " Hessian, tol 1e-8"
+        )
+        how = {
+            "ipopt": ipopt_how,
+            POLISH: "IPOPT warm-started at jaxwalk's final point and multipliers, " + ipopt_how,
             "slsqp": "finite-difference derivatives",
         }[s]
         lines.append(

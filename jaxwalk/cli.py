@@ -50,7 +50,7 @@ def cmd_check(args) -> int:
     return 0 if worst < 1e-8 else 1
 
 
-BENCH_SOLVERS = ("jaxwalk", "ipopt", "slsqp")
+BENCH_SOLVERS = ("jaxwalk", "ipopt", "slsqp", "ipopt-from-jaxwalk")
 
 
 def _positive(args, *names) -> None:
@@ -101,6 +101,10 @@ def cmd_bench(args) -> int:
         from jaxwalk import io
 
         io.read_npz(args.against, ("cost", "converged"))
+    if args.what == "peers":
+        from jaxwalk.bench import check_polish_inputs
+
+        check_polish_inputs(Path(args.out) / "peers", args.starts or 8, solvers)
     out = out_folder(args.out)
     setup_jax(x64=args.what in ("search", "peers"))  # searches and certificates are float64
     if args.what == "dynamics":
@@ -802,7 +806,8 @@ def main(argv=None) -> int:
     b.add_argument(
         "--solvers",
         default="jaxwalk,ipopt,slsqp",
-        help="peers: comma-separated solvers to run (ipopt needs pip install -e '.[peers]')",
+        help="peers: comma-separated solvers to run (ipopt needs pip install -e '.[peers]'; "
+        "ipopt-from-jaxwalk: IPOPT warm-started at jaxwalk's final point of each start)",
     )
     b.add_argument(
         "--max-time", type=float, default=1800.0, help="peers: CPU seconds per start per peer"

@@ -16,8 +16,10 @@ being unloaded: its normal force at most (1 - b(t)) m g, with b the path's minim
 profile, so that it carries nothing when it lifts (the single-support step then starts with
 torques that do not jump). The joint torques follow from the equations of motion:
 
-    S^T tau + J_left^T w_left + J_right^T w_right = qfrc_inverse (mj_inverse of q, qd, qdd)
+    S^T tau + J_left^T w_left + J_right^T w_right = qfrc_inverse + S^T joint_friction(qd)
 
+(qfrc_inverse from mj_inverse of q, qd, qdd; the MJCF's joint friction, which mj_inverse leaves
+out, as in `jaxwalk.dynamics`)
 with w = (force, torque) of the floor on each sole at its sole point, world frame; `check`
 re-evaluates that with MuJoCo C. What this phase does not do: the pelvis path is prescribed
 (minimum jerk), not searched for the least energy as the steps are; its positive work is small
@@ -33,6 +35,7 @@ import numpy as np
 import scipy.optimize
 
 from jaxwalk.config import Constraints
+from jaxwalk.dynamics import joint_friction
 from jaxwalk.robot import Robot
 
 G = 9.81
@@ -324,6 +327,7 @@ def plan_weight_shift(
         d.qpos[:], d.qvel[:], d.qacc[:] = qpos[i], qvel[i], qacc[i]
         mujoco.mj_inverse(m, d)
         qfrc = d.qfrc_inverse.copy()
+        qfrc[robot.leg_dofs] += joint_friction(robot, qvel[i][robot.leg_dofs])  # not in mj_inverse
         jac = np.vstack([_sole_jac(m, d, robot, s) for s in SIDES])  # (12, nv)
         b = float(_min_jerk(np.array(ti / duration)))
         share_max = b if into_standing else 1.0 - b
@@ -405,6 +409,7 @@ def check(robot: Robot, ws: WeightShift, constraints: Constraints = Constraints(
                 cx, cy = -n[1] / fz, n[0] / fz
                 cop = max(cop, cx - (front - c.zmp_margin), -(rear - c.zmp_margin) - cx)
                 cop = max(cop, abs(cy) - (half - c.zmp_margin))
+        gen[robot.leg_dofs] -= joint_friction(robot, ws.qvel[i][robot.leg_dofs])
         dyn = max(dyn, np.abs(gen - d.qfrc_inverse).max())
     q = ws.qpos[:, robot.leg_qpos]
     qd = ws.qvel[:, robot.leg_dofs]

@@ -6,6 +6,16 @@ root force is the contact wrench W_L. This equals MuJoCo's floating-base inverse
 qfrc_inverse = [0_6; tau] + J_L^T W_L (the rule of results.md), which the tests check against the
 C library's mj_inverse. Armature, joint damping and stiffness of the MJCF are included exactly as
 mj_inverse includes them; contacts and limits are not (the stance contact is the wrench itself).
+
+Joint friction (the MJCF's `frictionloss` on a leg joint) is a constraint force in MuJoCo, so
+mj_inverse with constraints off leaves it out; a motor must overcome it all the same, and on a
+real robot it is a large part of the energy (Berkeley Humanoid: 2.5 J of friction work per step
+against a 1.5 J plan without it). The torques here therefore include the Coulomb term
+``frictionloss * tanh(qd / FRICTION_SPEED)`` (`joint_friction`), smooth so that the cost and
+the torque limits keep their derivatives; the contact wrench is unchanged (friction is internal
+to the joint). The rule against MuJoCo C becomes
+``qfrc_inverse + S^T joint_friction(qd) = S^T tau + J^T W``. A robot without frictionloss (biped12)
+has no such term at all, and its programs are unchanged.
 """
 
 from __future__ import annotations
@@ -21,6 +31,15 @@ from jaxwalk import kinematics as kin
 from jaxwalk import runtime
 from jaxwalk import spatial as sp
 from jaxwalk.robot import Robot
+
+FRICTION_SPEED = 0.02  # rad/s: the joint rate at which the smooth Coulomb term reaches tanh(1)
+
+
+def joint_friction(robot: Robot, qd):
+    """Coulomb friction torque of the leg joints (..., 12), N m, for rates qd (..., 12) rad/s:
+    frictionloss * tanh(qd / FRICTION_SPEED). numpy in, numpy out; JAX in, JAX out."""
+    xp = np if isinstance(qd, np.ndarray) else jnp
+    return robot.joint_friction * xp.tanh(qd / FRICTION_SPEED)
 
 
 class StanceDynamics(NamedTuple):
@@ -105,6 +124,8 @@ def joint_torques_and_wrench(robot: Robot, stance: str, bodies, motions, q, qd, 
             sp.mul(float(m.dof_damping[dof]), qd[k]),
             sp.mul(float(m.jnt_stiffness[jnt]), sp.sub(q[k], springref)),
         )
+        if robot.joint_friction[k] > 0:  # the motor also overcomes the joint's friction
+            t = sp.add(t, float(robot.joint_friction[k]) * jnp.tanh(qd[k] / FRICTION_SPEED))
         tau.append(t)
     moment, force = sub[p.path[0]]
     return tau, (force, moment)

@@ -191,6 +191,7 @@ def ipopt(
     print_level: int = 0,
     hessian: str = "limited-memory",
     options: dict | None = None,
+    multipliers: tuple | None = None,
 ) -> PeerResult:
     """IPOPT from x0 with exact sparse Jacobians and IPOPT's limited-memory quasi-Newton
     Hessian (or, with hessian="exact", the exact Lagrangian Hessian), to its own convergence
@@ -199,7 +200,13 @@ def ipopt(
 
     On the paper's case the exact Hessian is the slower choice: from start 0 it cycled at
     barrier parameter 2e-2 and 40-44 J for 500 iterations, where the limited-memory Hessian
-    reached 10.9 J in as many."""
+    reached 10.9 J in as many.
+
+    `multipliers` (lam_eq, lam_in), in jaxwalk's sign convention, warm-start IPOPT at a point
+    another solver ended on (`warm_start_init_point`, with a small barrier parameter and bound
+    pushes, as IPOPT's documentation advises for a point near a solution): whether IPOPT then
+    stops on its own test at the same cost, or goes on lowering it, says whether that point is
+    IPOPT's local minimum too."""
     if hessian not in ("exact", "limited-memory"):
         raise ValueError(f"hessian must be 'exact' or 'limited-memory', not {hessian!r}")
     try:
@@ -268,6 +275,16 @@ def ipopt(
         "ipopt.sb": "yes",
         **{f"ipopt.{k}": v for k, v in (options or {}).items()},
     }
+    if multipliers is not None:
+        opts.update(
+            {
+                "ipopt.warm_start_init_point": "yes",
+                "ipopt.mu_init": 1e-6,
+                "ipopt.warm_start_bound_push": 1e-9,
+                "ipopt.warm_start_slack_bound_push": 1e-9,
+                "ipopt.warm_start_mult_bound_push": 1e-9,
+            }
+        )
     if hessian == "exact":
         hess_in = [dense(n, 1), ca.Sparsity(0, 1), dense(1, 1), dense(m, 1)]
         hess_cb = base("jaxwalk_hess", hess_in, [h_sp], hessian_upper)
@@ -276,7 +293,10 @@ def ipopt(
     lbg = np.r_[np.zeros(m_eq), np.full(m_in, -np.inf)]
     ubg = np.zeros(m)
     t = time.process_time()
-    sol = solver(x0=x0, lbg=lbg, ubg=ubg)
+    warm = {}
+    if multipliers is not None:
+        warm["lam_g0"] = np.concatenate([np.asarray(a, np.float64) for a in multipliers])
+    sol = solver(x0=x0, lbg=lbg, ubg=ubg, **warm)
     dt = time.process_time() - t
     st = solver.stats()
     lam = np.asarray(sol["lam_g"]).ravel()

@@ -87,6 +87,12 @@ class Robot:
     root_body: int
 
     @property
+    def joint_friction(self) -> np.ndarray:
+        """(12,) N m, the MJCF's frictionloss of each leg joint: the Coulomb friction the
+        planned torques overcome (`dynamics.joint_friction`); zeros for biped12."""
+        return np.asarray(self.mj_model.dof_frictionloss[self.leg_dofs], dtype=float)
+
+    @property
     def sole_halfplanes(self) -> np.ndarray:
         """(E, 3) the support region as half-planes (n_x, n_y, b): n . z <= b for a point z of
         the sole frame's xy plane, n a unit outward normal. The rectangle's in the order front,
@@ -132,6 +138,7 @@ class Robot:
                 f"  {n:18s} range [{lo:+.2f}, {hi:+.2f}] rad  speed {self.speed_limit[k]:.2f}"
                 f" rad/s  torque [{tl[0]:+.0f}, {tl[1]:+.0f}] N m  mirror "
                 f"{'-' if self.mirror_sign[k] < 0 else '+'}{self.leg_joints[self.mirror_index[k]]}"
+                + (f"  friction {self.joint_friction[k]:.2f} N m" if self.joint_friction[k] else "")
             )
         return "\n".join(lines)
 

@@ -1,7 +1,8 @@
 """Independent re-check of a saved best solution with MuJoCo's C library (results.md rule).
 
 From best.npz alone (qpos, qvel, qacc, tau, wrench, cost) and the robot: mj_inverse gives
-qfrc_inverse; the consistency rule qfrc_inverse = [0_6; tau_full] + J^T W must hold; the stance
+qfrc_inverse; the consistency rule qfrc_inverse + S^T joint_friction(qd) = [0_6; tau_full] + J^T W
+must hold (joint friction, a constraint force in MuJoCo, is zero for biped12); the stance
 site must sit at the origin at rest; the torques and wrench recomputed from qfrc_inverse alone
 give the cost again (exact eq. 5) and the constraints that depend on dynamics.
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from jaxwalk.dynamics import joint_friction
 from jaxwalk.robot import Robot
 
 
@@ -93,7 +95,9 @@ def verify_best(robot: Robot, best: dict, *, stance: str = "left", constraints=N
         jac = np.vstack([jp, jr])
         full = np.zeros(m.nv)
         full[robot.leg_dofs] = best["tau"][i]
-        q = d.qfrc_inverse
+        # mj_inverse (constraints off) leaves joint friction out; the planned torques hold it
+        q = d.qfrc_inverse.copy()
+        q[robot.leg_dofs] += joint_friction(robot, np.asarray(best["qvel"][i])[robot.leg_dofs])
         # free-joint and leg rows: locked joints' rows hold their holding torque, not in tau
         err = (full + jac.T @ best["wrench"][i] - q)[rows]
         rule = max(rule, np.abs(err).max() / max(np.abs(q).max(), 1e-9))

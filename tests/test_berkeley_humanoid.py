@@ -86,3 +86,38 @@ def test_its_random_starts_stand_on_their_footprints(robot):
     prob = make_problem(robot, case)
     *_, n_ok = guess.start_configurations(prob, jax.random.PRNGKey(0), 16)
     assert int(n_ok) >= 15
+
+
+def test_its_planned_torques_overcome_the_joint_friction_mujoco_simulates(robot):
+    """Its MJCF gives the leg joints frictionloss (0.1-1 N m), a constraint force that mj_inverse
+    leaves out. The planned torques hold it: applied in MuJoCo's forward dynamics with that
+    friction on (contacts off, the planned contact wrench applied at the stance sole), they give
+    back the planned accelerations; without the friction term they do not."""
+    from test_dynamics import random_states  # tests/ is on sys.path
+
+    from jaxwalk.dynamics import joint_friction
+
+    assert robot.joint_friction.max() == pytest.approx(1.0)
+    q, qd, qdd = random_states(robot, 4, seed=5)
+    qd = np.where(np.abs(qd) < 0.3, 0.3 * np.sign(qd + 1e-12), qd)  # every joint sliding
+    out = stance_dynamics_jit(robot, q, qd, qdd, "left")
+    m = mujoco.MjModel.from_xml_path(str(robot.mjcf_path))
+    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT  # the wrench stands in for it
+    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_ACTUATION  # its servos: torques applied
+    d = mujoco.MjData(m)
+    pt = robot.sole["left"]
+    for i in range(len(q)):
+        misses = []
+        for tau in (out.tau[i], out.tau[i] - joint_friction(robot, qd[i])):
+            d.qpos[:], d.qvel[:] = out.qpos[i], out.qvel[i]
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            x = d.xpos[pt.body] + d.xmat[pt.body].reshape(3, 3) @ pt.offset
+            jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+            mujoco.mj_jac(m, d, jp, jr, x, pt.body)
+            d.qfrc_applied[:] = np.vstack([jp, jr]).T @ np.asarray(out.wrench[i])
+            d.qfrc_applied[robot.leg_dofs] += np.asarray(tau)
+            mujoco.mj_forward(m, d)
+            misses.append(np.abs(d.qacc[robot.leg_dofs] - qdd[i]).max())
+        assert misses[0] < 1e-6 * np.abs(qdd[i]).max(), misses
+        assert misses[1] > 1.0, misses  # 0.1-1 N m missing: accelerations off by rad/s^2

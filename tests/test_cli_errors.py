@@ -276,6 +276,7 @@ def test_sweep_out_that_is_a_file_is_refused(capsys, tmp_path):
         (["peers", "--solvers", "jaxwalk,foo"], "unknown solver 'foo'"),
         (["peers", "--max-time", "0"], "--max-time must be > 0 s"),
         (["peers", "--jobs", "0"], "--jobs must be >= 1, got 0"),
+        (["peers", "--solvers", "ipopt-from-jaxwalk"], "jaxwalk_0.npz: missing; --solvers"),
         (["search", "--config", "nothere.toml"], "nothere.toml: no such sweep file"),
         (["search", "--against", "nothere.npz"], "nothere.npz: missing"),
     ],

@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from jaxwalk.dynamics import stance_dynamics, stance_dynamics_jit
+from jaxwalk.dynamics import joint_friction, stance_dynamics, stance_dynamics_jit
 
 
 def random_states(robot, n, seed):
@@ -31,7 +31,9 @@ def c_reference(robot, qpos, qvel, qacc, site):
     mujoco.mj_inverse(m, d)
     jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
     mujoco.mj_jacSite(m, d, jp, jr, site)
-    return d, d.qfrc_inverse.copy(), np.vstack([jp, jr])
+    qfrc = d.qfrc_inverse.copy()  # joint friction is a constraint force: add it back
+    qfrc[robot.leg_dofs] += joint_friction(robot, np.asarray(qvel)[robot.leg_dofs])
+    return d, qfrc, np.vstack([jp, jr])
 
 
 @pytest.mark.parametrize("stance", ["left", "right"])
