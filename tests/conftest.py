@@ -1,13 +1,16 @@
-"""Strict numerics for every test: float64 available, rank promotion an error."""
+"""Strict numerics for every test: float64 available, rank promotion an error; the command
+line's persistent compilation cache ($JAXWALK_CACHE, default ~/.cache/jaxwalk/xla) from the
+first test on, so that a program compiles once per machine, and once per session on a cold one
+(the sweep that `test_sweep_resume` runs in a child process reuses `test_search`'s programs)."""
 
-from jaxwalk.runtime import set_xla_flags  # imports no jax
+from jaxwalk.runtime import setup_jax
 
-set_xla_flags()  # jaxwalk's XLA flags, kept beside any the user set (--xla_cpu_max_isa=AVX2)
+# jaxwalk's XLA flags, kept beside any the user set (--xla_cpu_max_isa=AVX2), before jax starts
+setup_jax(x64=True)
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
-jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
 

@@ -1,39 +1,44 @@
 """A sweep killed mid-way resumes: finished cases are kept as they are, the rest is completed;
 and the same case and seed give bit-identical files in another process.
 
-Runs the real CLI in a child process on a tiny 3-case sweep (seeds 0, 1 and 0 again of one
-gait): kill -9 once the first case's run.json is written and the second case's solve has
-compiled, then rerun to completion (a fresh persistent compilation cache in the test's folder:
-the later cases, which differ in their seed or name only, and the rerun reuse the first case's
-programs). The third case, made by the rerun, repeats the first, made by the killed process.
-Slow (minutes: two jax start-ups and one compile); in the default suite.
+Runs the real CLI in a child process on a small 3-case sweep (seeds 3, 1 and 3 again of
+`test_search`'s SMALL case): kill -9 once the first case's run.json is written and the second
+case's solve has compiled, then rerun to completion. The child uses the session's persistent
+compilation cache (conftest), and its case is SMALL's in every setting that reaches the
+compiled programs (robot, gait, Np, via points, starts, solver settings; the seed and the name
+do not), so on a cold machine it reuses the programs `test_search` compiled before it, and every
+later case and the rerun reuse them too. The third case, made by the rerun, repeats the first,
+made by the killed process. Slow (two jax start-ups and up to four small solves).
 """
 
+import dataclasses
 import os
 import signal
 import subprocess
 import sys
 import time
 
-from jaxwalk import io, records
+import jax
+from test_search import SMALL  # tests/ is on sys.path
 
-SWEEP = """\
+from jaxwalk import io, records
+from jaxwalk.config import load_sweep
+
+SWEEP = f"""\
 robot = "biped12"
-stride = 0.20
-width = 0.18
-step_time = 0.8
-n_ctrl = 6
-n_via = 4
-n_starts = 2
-init = "arc"
+n_ctrl = {SMALL.n_ctrl}
+n_via = {SMALL.n_via}
+n_starts = {SMALL.n_starts}
+init = "{SMALL.init}"
 
 [solver]
-max_evals = 3
-cost_samples = 200
+max_evals = {SMALL.solver.max_evals}
+cost_samples = {SMALL.solver.cost_samples}
+penalty_init = {SMALL.solver.penalty_init}
 
 [[case]]
 name = "seed0"
-seed = 0
+seed = {SMALL.seed}
 
 [[case]]
 name = "seed1"
@@ -41,9 +46,9 @@ seed = 1
 
 [[case]]
 name = "again"
-seed = 0
+seed = {SMALL.seed}
 """
-CASES = ["seed0", "seed1", "again"]  # one problem: its program compiles once (persistent cache)
+CASES = ["seed0", "seed1", "again"]  # one problem: its programs compile once (persistent cache)
 TIMEOUT = 600.0  # s, per run; generous: the machine may be busy
 
 
@@ -54,10 +59,12 @@ def sweep_cmd(toml, out):
 def test_killed_sweep_resumes(tmp_path):
     toml, out = tmp_path / "tiny.toml", tmp_path / "out"
     toml.write_text(SWEEP)
+    for case in load_sweep(toml):  # SMALL's programs: the same case but for name and seed
+        assert dataclasses.replace(case, name=SMALL.name, seed=SMALL.seed) == SMALL
     env = {
         **os.environ,
         "XLA_FLAGS": os.environ["XLA_FLAGS"],  # conftest's: jaxwalk's flags and the user's
-        "JAXWALK_CACHE": str(tmp_path / "xla_cache"),
+        "JAXWALK_CACHE": jax.config.jax_compilation_cache_dir,  # the session's (conftest)
         "PYTHONUNBUFFERED": "1",  # the log shows each stage as it happens
     }
     log = tmp_path / "first.log"
