@@ -532,6 +532,8 @@ def bench_stabiliser(
     *,
     k_p=(0.5, 1.0, 2.0),
     k_c=(1.5, 2.0, 3.0, 6.0),
+    servo_kp=None,
+    servo_kd=None,
     trials: int = 10,
     steps: int = 10,
     jobs: int = 1,
@@ -541,8 +543,10 @@ def bench_stabiliser(
     (where `jaxwalk baseline` has written baseline_plan.npz): the nominal model and `trials`
     perturbed ones (seeds STABILISER_SEED + t) per setting; writes out/stabiliser.json and .md.
 
-    The servo gains stay at their defaults. A setting's score is the fraction of walks (both
-    plans, nominal and trials) that complete every step."""
+    The servo gains are the defaults, or every (servo_kp, servo_kd) of the given lists (a
+    robot of another size needs its own: the Berkeley Humanoid falls with biped12's). A
+    setting's score is the fraction of walks (both plans, nominal and trials) that complete
+    every step."""
     import concurrent.futures as cf
     import dataclasses
     import multiprocessing as mp
@@ -554,10 +558,14 @@ def bench_stabiliser(
     S.load_plan(case)  # a missing or broken case fails before any walk
     versions = search._versions()  # read before the walks: the code that made the numbers
     plans = ["optimum"] + (["baseline"] if (case / "baseline_plan.npz").is_file() else [])
-    base = dataclasses.asdict(S.Gains())
-    settings = [{**base, "balance": False}] + [
-        {**base, "k_p": float(p), "k_c": float(c)} for p in k_p for c in k_c if c > p
-    ]
+    default = dataclasses.asdict(S.Gains())
+    settings = []
+    for skp in servo_kp or (default["servo_kp"],):
+        for skd in servo_kd or (default["servo_kd"],):
+            base = {**default, "servo_kp": float(skp), "servo_kd": float(skd)}
+            settings += [{**base, "balance": False}] + [
+                {**base, "k_p": float(p), "k_c": float(c)} for p in k_p for c in k_c if c > p
+            ]
     seeds = [None] + [STABILISER_SEED + t for t in range(trials)]
     jobs_list = [(s, p, seed) for s in range(len(settings)) for p in plans for seed in seeds]
     t0 = time.perf_counter()
@@ -610,18 +618,18 @@ def _stabiliser_markdown(res: dict) -> str:
         "",
         f"{res['steps']} steps; the nominal model and {res['trials']} perturbed trials "
         f"(seeds {res['trial_seeds'][0]}-{res['trial_seeds'][-1]}) per plan; servo gains "
-        f"{res['settings'][0]['gains']['servo_kp']:g} N m/rad, "
-        f"{res['settings'][0]['gains']['servo_kd']:g} N m s/rad. "
+        "kp in N m/rad, kd in N m s/rad. "
         f"{res['wall_s']:.0f} s wall in {res['jobs']} processes.",
         "",
-        "| k_p (1/s) | k_c (1/s) | "
+        "| servo kp | servo kd | k_p (1/s) | k_c (1/s) | "
         + " | ".join(f"{p}: walked all steps | {p}: steps per walk | {p}: J/step" for p in plans)
         + " |",
-        "|---|---|" + "---|---|---|" * len(plans),
+        "|---|---|---|---|" + "---|---|---|" * len(plans),
     ]
     for row in res["settings"]:
         g = row["gains"]
-        head = ["off", "off"] if not g["balance"] else [f"{g['k_p']:g}", f"{g['k_c']:g}"]
+        head = [f"{g['servo_kp']:g}", f"{g['servo_kd']:g}"]
+        head += ["off", "off"] if not g["balance"] else [f"{g['k_p']:g}", f"{g['k_c']:g}"]
         cells = []
         for p in plans:
             v = row["plans"][p]

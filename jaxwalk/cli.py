@@ -89,8 +89,10 @@ def cmd_bench(args) -> int:
         from jaxwalk.simulate import load_plan
 
         load_plan(args.case)  # names the missing folder or file
-        _floats(args, "k_p")
-        _floats(args, "k_c")
+        for name in ("k_p", "k_c") + tuple(n for n in ("servo_kp", "servo_kd") if getattr(args, n)):
+            _floats(args, name)
+        if args.steps < 1:
+            raise InputError(f"--steps must be >= 1, got {args.steps}")
         if args.trials < 0:
             raise InputError(f"--trials must be >= 0, got {args.trials}")
     elif args.what != "dynamics":
@@ -125,7 +127,10 @@ def cmd_bench(args) -> int:
             out,
             k_p=_floats(args, "k_p"),
             k_c=_floats(args, "k_c"),
+            servo_kp=_floats(args, "servo_kp") if args.servo_kp else None,
+            servo_kd=_floats(args, "servo_kd") if args.servo_kd else None,
             trials=args.trials,
+            steps=args.steps,
             jobs=args.jobs,
         )
         return 0
@@ -831,6 +836,17 @@ def main(argv=None) -> int:
     b.add_argument(
         "--k-c", default="1.5,2,3,6", help="stabiliser: COM gains k_c to try (those > k_p), 1/s"
     )
+    b.add_argument(
+        "--servo-kp",
+        default=None,
+        help="stabiliser: servo position gains to try, N m/rad (default: simulate's)",
+    )
+    b.add_argument(
+        "--servo-kd",
+        default=None,
+        help="stabiliser: servo velocity gains to try, N m s/rad (default: simulate's)",
+    )
+    b.add_argument("--steps", type=int, default=10, help="stabiliser: steps per walk")
     b.add_argument(
         "--trials", type=int, default=10, help="stabiliser: perturbed walks per setting and plan"
     )
