@@ -675,7 +675,7 @@ def _verification_section(summary) -> list[str]:
             [
                 ("samples", check.get("samples")),
                 (
-                    "qfrc_inverse = [0; tau] + J^T W, max relative error",
+                    "qfrc_inverse + [0; joint friction] = [0; tau] + J^T W, max relative error",
                     _fmt(check.get("consistency_rule_max_rel"), "{:.1e}"),
                 ),
                 (
