@@ -642,3 +642,73 @@ def _stabiliser_markdown(res: dict) -> str:
         lines.append("| " + " | ".join(head + cells) + " |")
     lines.append("")
     return "\n".join(lines)
+
+
+# --- jaxwalk bench trip: where one solver trip's time goes ------------------------------------
+
+
+def bench_trip(config: str = "sweeps/paper.toml", lanes: int = 64, repeats: int = 5, out=None):
+    """Each piece of one loop trip of the batched solver, jitted alone over `lanes` starts of the
+    sweep file's first case (its dtype): the linearisation, one Gram matrix, a Jacobian-vector
+    product, its transpose, the Cholesky, the linearised model's minimisation (`model_step`,
+    `model_iters` Newton iterations) and 5 whole trips (`solver.resume`). Medians of `repeats`
+    runs after one warm-up, seconds per batch and per lane; writes `out` (JSON) if given."""
+    import dataclasses
+
+    from jaxwalk import problem as P
+    from jaxwalk import search
+    from jaxwalk import solver as S
+    from jaxwalk.config import load_sweep
+
+    case = dataclasses.replace(load_sweep(config)[0], n_starts=lanes)
+    problem = search.prepare(case, config)
+    dtype = case.solver.dtype
+    key = jax.random.PRNGKey(case.seed)
+    ctrl, _ = search.initial_guesses(problem, key, lanes, case.init, dtype)
+    x0 = problem.x_of(ctrl)
+    settings = search.settings_of(case)
+    model = P.nlp_model(problem)
+    st = jax.block_until_ready(search.start_all(problem, x0, settings))
+    lin = st.lin
+    _, _, d2 = jax.vmap(model.phi)(lin.power)
+    d_eq = jnp.ones_like(lin.c_eq)
+    d_in = (lin.c_in > -0.1).astype(lin.c_in.dtype)  # a plausible active set
+    n = x0.shape[1]
+    eye = jnp.broadcast_to(2.0 * jnp.eye(n, dtype=x0.dtype), (lanes, n, n))
+    mu, nu = jnp.full((lanes,), 10.0, x0.dtype), jnp.full((lanes,), 1e-3, x0.dtype)
+    trips = 5
+
+    def step(lin, b, le, li, m, v):
+        return S.model_step(model, lin, b, le, li, m, v, settings.model_iters)
+
+    pieces = {
+        "linearize": (jax.vmap(model.linearize), (x0,)),
+        "gram": (jax.vmap(model.gram), (lin, d2, d_eq, d_in)),
+        "jvp": (jax.vmap(model.jvp), (lin, x0)),
+        "vjp": (jax.vmap(model.vjp), (lin, d2, lin.c_eq, lin.c_in)),
+        "cholesky": (jax.vmap(jnp.linalg.cholesky), (eye,)),
+        "model_step": (jax.vmap(step), (lin, st.b, st.lam_eq, st.lam_in, mu, nu)),
+        f"trips_{trips}": (
+            jax.vmap(lambda s, u: S.resume(model, s, u, settings)),
+            (st, st.n_evals + trips),
+        ),
+    }
+    res = {"config": config, "lanes": lanes, "dtype": dtype, "repeats": repeats,
+           "model_iters": settings.model_iters, "versions": search._versions(),
+           "pieces": {}}  # fmt: skip
+    for name, (fn, args) in pieces.items():
+        t = time.perf_counter()
+        compiled = jax.jit(fn).lower(*args).compile()
+        compile_s = time.perf_counter() - t
+        jax.block_until_ready(compiled(*args))
+        run_s = _median_time(lambda compiled=compiled, args=args: compiled(*args), repeats)
+        res["pieces"][name] = {
+            "compile_s": compile_s,
+            "run_s": run_s,
+            "per_lane_ms": run_s / lanes * 1e3,
+        }
+        print(f"{name:12s} compile {compile_s:6.1f} s  {run_s * 1e3:8.1f} ms per batch  "
+              f"{run_s / lanes * 1e3:7.2f} ms per lane", flush=True)  # fmt: skip
+    if out is not None:
+        io.write_json(Path(out), res)
+    return res

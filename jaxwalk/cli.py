@@ -108,7 +108,7 @@ def cmd_bench(args) -> int:
 
         check_polish_inputs(Path(args.out) / "peers", args.starts or 8, solvers)
     out = out_folder(args.out)
-    setup_jax(x64=args.what in ("search", "peers"))  # searches and certificates are float64
+    setup_jax(x64=args.what in ("search", "peers", "trip"))  # searches and certificates are float64
     if args.what == "dynamics":
         from jaxwalk.bench import bench_dynamics
 
@@ -145,6 +145,16 @@ def cmd_bench(args) -> int:
             max_time=args.max_time,
             ipopt_hessian=args.ipopt_hessian,
             jobs=args.jobs,
+        )
+        return 0
+    if args.what == "trip":
+        from jaxwalk.bench import bench_trip
+
+        bench_trip(
+            config=args.config,
+            lanes=args.starts or 64,
+            repeats=args.repeats,
+            out=out / "trip.json",
         )
         return 0
     from jaxwalk.search import bench_search
@@ -790,11 +800,12 @@ def main(argv=None) -> int:
     )
     b.add_argument(
         "what",
-        choices=["dynamics", "search", "peers", "stabiliser"],
+        choices=["dynamics", "search", "peers", "stabiliser", "trip"],
         help="dynamics: batched inverse dynamics against MuJoCo C; search: the paper case's "
         "first starts, per start; peers: the same starts by IPOPT and SLSQP; stabiliser: "
         "closed-loop walks of --case's best step and its baseline over a grid of the ZMP "
-        "stabiliser's gains",
+        "stabiliser's gains; trip: where one loop trip of the batched solver spends its time "
+        "(--starts lanes, default 64)",
     )
     b.add_argument("--out", default="out/bench", help="output folder")
     b.add_argument(
