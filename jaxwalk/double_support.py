@@ -35,7 +35,7 @@ import numpy as np
 import scipy.optimize
 
 from jaxwalk.config import Constraints
-from jaxwalk.dynamics import joint_friction
+from jaxwalk.dynamics import friction_qfrc
 from jaxwalk.robot import Robot
 
 G = 9.81
@@ -326,8 +326,7 @@ def plan_weight_shift(
     for i, ti in enumerate(t):
         d.qpos[:], d.qvel[:], d.qacc[:] = qpos[i], qvel[i], qacc[i]
         mujoco.mj_inverse(m, d)
-        qfrc = d.qfrc_inverse.copy()
-        qfrc[robot.leg_dofs] += joint_friction(robot, qvel[i][robot.leg_dofs])  # not in mj_inverse
+        qfrc = d.qfrc_inverse + friction_qfrc(robot, qvel[i])  # friction: not in mj_inverse
         jac = np.vstack([_sole_jac(m, d, robot, s) for s in SIDES])  # (12, nv)
         b = float(_min_jerk(np.array(ti / duration)))
         share_max = b if into_standing else 1.0 - b
@@ -409,8 +408,7 @@ def check(robot: Robot, ws: WeightShift, constraints: Constraints = Constraints(
                 cx, cy = -n[1] / fz, n[0] / fz
                 cop = max(cop, cx - (front - c.zmp_margin), -(rear - c.zmp_margin) - cx)
                 cop = max(cop, abs(cy) - (half - c.zmp_margin))
-        gen[robot.leg_dofs] -= joint_friction(robot, ws.qvel[i][robot.leg_dofs])
-        dyn = max(dyn, np.abs(gen - d.qfrc_inverse).max())
+        dyn = max(dyn, np.abs(gen - d.qfrc_inverse - friction_qfrc(robot, ws.qvel[i])).max())
     q = ws.qpos[:, robot.leg_qpos]
     qd = ws.qvel[:, robot.leg_dofs]
     lo, hi = robot.angle_limit.T

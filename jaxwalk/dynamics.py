@@ -35,11 +35,23 @@ from jaxwalk.robot import Robot
 FRICTION_SPEED = 0.02  # rad/s: the joint rate at which the smooth Coulomb term reaches tanh(1)
 
 
+def _coulomb(frictionloss, qd, xp=jnp):
+    return frictionloss * xp.tanh(qd / FRICTION_SPEED)
+
+
 def joint_friction(robot: Robot, qd):
     """Coulomb friction torque of the leg joints (..., 12), N m, for rates qd (..., 12) rad/s:
     frictionloss * tanh(qd / FRICTION_SPEED). numpy in, numpy out; JAX in, JAX out."""
-    xp = np if isinstance(qd, np.ndarray) else jnp
-    return robot.joint_friction * xp.tanh(qd / FRICTION_SPEED)
+    return _coulomb(robot.joint_friction, qd, np if isinstance(qd, np.ndarray) else jnp)
+
+
+def friction_qfrc(robot: Robot, qvel) -> np.ndarray:
+    """(nv,) the joint friction as a generalised force, for a whole-model qvel (nv,) (numpy):
+    what mj_inverse with constraints off leaves out of qfrc_inverse, so that
+    ``qfrc_inverse + friction_qfrc = S^T tau + J^T W`` for the planned torques."""
+    out = np.zeros(robot.mj_model.nv)
+    out[robot.leg_dofs] = joint_friction(robot, np.asarray(qvel, float)[robot.leg_dofs])
+    return out
 
 
 class StanceDynamics(NamedTuple):
@@ -125,7 +137,7 @@ def joint_torques_and_wrench(robot: Robot, stance: str, bodies, motions, q, qd, 
             sp.mul(float(m.jnt_stiffness[jnt]), sp.sub(q[k], springref)),
         )
         if robot.joint_friction[k] > 0:  # the motor also overcomes the joint's friction
-            t = sp.add(t, float(robot.joint_friction[k]) * jnp.tanh(qd[k] / FRICTION_SPEED))
+            t = sp.add(t, _coulomb(float(robot.joint_friction[k]), qd[k]))
         tau.append(t)
     moment, force = sub[p.path[0]]
     return tau, (force, moment)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from jaxwalk.dynamics import joint_friction
+from jaxwalk.dynamics import friction_qfrc
 from jaxwalk.robot import Robot
 
 
@@ -96,8 +96,7 @@ def verify_best(robot: Robot, best: dict, *, stance: str = "left", constraints=N
         full = np.zeros(m.nv)
         full[robot.leg_dofs] = best["tau"][i]
         # mj_inverse (constraints off) leaves joint friction out; the planned torques hold it
-        q = d.qfrc_inverse.copy()
-        q[robot.leg_dofs] += joint_friction(robot, np.asarray(best["qvel"][i])[robot.leg_dofs])
+        q = d.qfrc_inverse + friction_qfrc(robot, best["qvel"][i])
         # free-joint and leg rows: locked joints' rows hold their holding torque, not in tau
         err = (full + jac.T @ best["wrench"][i] - q)[rows]
         rule = max(rule, np.abs(err).max() / max(np.abs(q).max(), 1e-9))

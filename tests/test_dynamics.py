@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from jaxwalk.dynamics import joint_friction, stance_dynamics, stance_dynamics_jit
+from jaxwalk.dynamics import friction_qfrc, stance_dynamics, stance_dynamics_jit
 
 
 def random_states(robot, n, seed):
@@ -31,8 +31,7 @@ def c_reference(robot, qpos, qvel, qacc, site):
     mujoco.mj_inverse(m, d)
     jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
     mujoco.mj_jacSite(m, d, jp, jr, site)
-    qfrc = d.qfrc_inverse.copy()  # joint friction is a constraint force: add it back
-    qfrc[robot.leg_dofs] += joint_friction(robot, np.asarray(qvel)[robot.leg_dofs])
+    qfrc = d.qfrc_inverse + friction_qfrc(robot, qvel)  # a constraint force: add it back
     return d, qfrc, np.vstack([jp, jr])
 
 
