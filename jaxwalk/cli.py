@@ -73,6 +73,14 @@ def _floats(args, name: str) -> tuple[float, ...]:
     return values
 
 
+def _on_off(text: str) -> tuple[bool, ...]:
+    """--footstep-correction: a comma-separated list of on / off."""
+    words = text.split(",")
+    if not words or any(w not in ("on", "off") for w in words):
+        raise InputError(f"--footstep-correction: expected on, off or on,off, got {text!r}")
+    return tuple(w == "on" for w in words)
+
+
 def cmd_bench(args) -> int:
     _positive(args, "starts", "via", "repeats", "pool", "jobs")
     if args.max_time <= 0:
@@ -91,6 +99,7 @@ def cmd_bench(args) -> int:
         load_plan(args.case)  # names the missing folder or file
         for name in ("k_p", "k_c") + tuple(n for n in ("servo_kp", "servo_kd") if getattr(args, n)):
             _floats(args, name)
+        _on_off(args.footstep_correction)
         if args.steps < 1:
             raise InputError(f"--steps must be >= 1, got {args.steps}")
         if args.trials < 0:
@@ -129,6 +138,7 @@ def cmd_bench(args) -> int:
             k_c=_floats(args, "k_c"),
             servo_kp=_floats(args, "servo_kp") if args.servo_kp else None,
             servo_kd=_floats(args, "servo_kd") if args.servo_kd else None,
+            footstep_correction=_on_off(args.footstep_correction),
             trials=args.trials,
             steps=args.steps,
             jobs=args.jobs,
@@ -856,6 +866,11 @@ def main(argv=None) -> int:
         "--servo-kd",
         default=None,
         help="stabiliser: servo velocity gains to try, N m s/rad (default: simulate's)",
+    )
+    b.add_argument(
+        "--footstep-correction",
+        default="on",
+        help="stabiliser: the footstep correction (simulate's Gains) on, off, or on,off (both)",
     )
     b.add_argument("--steps", type=int, default=10, help="stabiliser: steps per walk")
     b.add_argument(

@@ -165,6 +165,7 @@ def test_simulation_options_are_checked_first(capsys, case, options, message):
         (["--case", "CASE", "--k-c", "2,x"], "--k-c: not a comma-separated list of numbers"),
         (["--case", "CASE", "--k-p", "-1"], "--k-p: gains must be >= 0"),
         (["--case", "CASE", "--trials", "-2"], "--trials must be >= 0, got -2"),
+        (["--case", "CASE", "--footstep-correction", "yes"], "--footstep-correction: expected on"),
     ],
 )
 def test_bench_stabiliser_options_are_checked_first(capsys, case, tmp_path, options, message):

@@ -165,16 +165,31 @@ def test_balance_off_ignores_the_balance_gains(biped, reference):
 
 def test_bench_stabiliser_walks_each_setting_as_simulate_does(biped, reference, tmp_path):
     """Each setting's walks are those `simulate` gives with the same gains and seeds, and the
-    table holds every setting with k_c > k_p, plus the stabiliser off."""
+    table holds every setting with k_c > k_p, plus the stabiliser off, for each footstep
+    correction asked for."""
     from test_cli_errors import write_case  # tests/ is on sys.path (rootdir conftest)
 
     from jaxwalk.bench import STABILISER_SEED, bench_stabiliser
 
     case = write_case(tmp_path / "case")
-    res = bench_stabiliser(str(case), str(tmp_path), k_p=(1.0, 3.0), k_c=(2.0,), trials=1, steps=2)
-    assert [(r["gains"]["balance"], r["gains"]["k_p"]) for r in res["settings"]] == [
-        (False, Gains().k_p),
-        (True, 1.0),  # (3, 2) has k_c < k_p: left out
+    res = bench_stabiliser(
+        str(case),
+        str(tmp_path),
+        k_p=(1.0, 3.0),
+        k_c=(2.0,),
+        footstep_correction=(True, False),
+        trials=1,
+        steps=2,
+    )
+    got = [
+        (r["gains"]["footstep_correction"], r["gains"]["balance"], r["gains"]["k_p"])
+        for r in res["settings"]
+    ]
+    assert got == [
+        (True, False, Gains().k_p),
+        (True, True, 1.0),  # (3, 2) has k_c < k_p: left out
+        (False, False, Gains().k_p),
+        (False, True, 1.0),
     ]
     assert res["plans"] == ["optimum"]  # no baseline_plan.npz in this folder
     for row in res["settings"]:
@@ -189,7 +204,8 @@ def test_bench_stabiliser_walks_each_setting_as_simulate_does(biped, reference, 
         ]
         assert row["plans"]["optimum"]["steps_completed"] == want
     assert (tmp_path / "stabiliser.json").is_file()
-    assert "| off | off |" in (tmp_path / "stabiliser.md").read_text()
+    table = (tmp_path / "stabiliser.md").read_text()
+    assert "| on | off | off |" in table and "| off | 1 | 2 |" in table
 
 
 def test_the_default_stabiliser_walks_the_paper_optimum(biped):
