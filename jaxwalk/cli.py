@@ -437,12 +437,20 @@ def _simulate_case(args, case_dir: Path, out: Path) -> int:
         **res,
         "filmstrip": film,
         "wall_s_total": time.perf_counter() - t0,
+        "versions": _versions(),
     }
     records.write_sim(out, res)
     for path in report_simulation(out):
         print(path)
     print(f"wrote {out / 'sim.json'} in {res['wall_s_total']:.1f} s")
     return 0 if not res["fell"] else 1
+
+
+def _versions() -> dict:
+    """The code and machine a walk ran on (run.json's ``versions``: commit, packages, CPU)."""
+    from jaxwalk.search import _versions as versions
+
+    return versions()
 
 
 def _start_plan(case_dir: Path, run: dict, start: int) -> dict:
@@ -524,6 +532,7 @@ def cmd_baseline(args) -> int:
         "pattern": info,
         "optimal_planned_cost": float(plan["cost"]),
         "wall_s_total": time.perf_counter() - t0,
+        "versions": _versions(),
     }
     records.write_baseline(out, doc)
     for path in report_simulation(out):
@@ -666,6 +675,7 @@ def cmd_walk(args) -> int:
         "video": video,
         "filmstrip_error": error,
         "wall_s_total": time.perf_counter() - t0,
+        "versions": _versions(),
     }
     path = records.write_walk(out, res)
     print(f"wrote {path} in {res['wall_s_total']:.1f} s")

@@ -121,3 +121,28 @@ def test_its_planned_torques_overcome_the_joint_friction_mujoco_simulates(robot)
             misses.append(np.abs(d.qacc[robot.leg_dofs] - qdd[i]).max())
         assert misses[0] < 1e-6 * np.abs(qdd[i]).max(), misses
         assert misses[1] > 1.0, misses  # 0.1-1 N m missing: accelerations off by rad/s^2
+
+
+def test_its_committed_optimum_walks_at_a_steady_cost_without_the_footstep_correction(robot):
+    """results/berkeley's best step in closed loop (nominal model, its gains from
+    results/bench/berkeley_stabiliser/). Without the footstep correction it walks 12 of 12
+    steps and every step after the first costs about the same (the first starts on the plan's
+    own state); with the correction its lateral sway grows from step to step (measured: it fell
+    in the 11th step), which is why results/berkeley walks without it."""
+    from dataclasses import replace
+
+    from jaxwalk import io
+    from jaxwalk.simulate import Gains, Reference, SimSettings, simulate
+
+    case = Path(__file__).resolve().parents[1] / "results" / "berkeley" / "berkeley"
+    plan = io.read_npz(case / "best.npz")
+    ref = Reference.from_plan(robot, plan, 0.15, 0.22)
+    gains = Gains(servo_kp=300.0, servo_kd=6.0, k_p=2.0, k_c=3.0, footstep_correction=False)
+    res = simulate(robot, ref, SimSettings(steps=12, gains=gains))
+    assert not res.fell and res.steps_completed == 12
+    later = np.asarray(res.cost_per_step[1:])
+    assert later.max() < 1.15 * later.min(), res.cost_per_step  # measured: 3.84-3.99 J
+    assert later.mean() < 1.5 * float(plan["cost"]), res.cost_per_step  # measured: 1.3x
+    on = simulate(robot, ref, SimSettings(steps=12, gains=replace(gains, footstep_correction=True)))
+    grown = np.asarray(on.cost_per_step[1:])
+    assert on.fell or grown.max() > 1.3 * grown.min(), on.cost_per_step  # 3.7 -> 15.9 J, fell
