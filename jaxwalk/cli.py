@@ -421,6 +421,7 @@ def _simulate_case(args, case_dir: Path, out: Path) -> int:
         f"simulate {case_dir} ({which}, {float(plan['cost']):.3f} J planned): {args.steps} "
         f"steps, nominal + {args.trials} perturbed trials"
     )
+    versions = _versions()  # before anything is written: the code that makes the numbers
     t0 = time.perf_counter()
     res, nominal = _walk(args, robot, plan, cfg["stride"], cfg["width"])
     out_folder(out)
@@ -437,7 +438,7 @@ def _simulate_case(args, case_dir: Path, out: Path) -> int:
         **res,
         "filmstrip": film,
         "wall_s_total": time.perf_counter() - t0,
-        "versions": _versions(),
+        "versions": versions,
     }
     records.write_sim(out, res)
     for path in report_simulation(out):
@@ -488,6 +489,7 @@ def cmd_baseline(args) -> int:
     if opened is None:
         return 2
     plan, run, robot = opened
+    versions = _versions()  # before anything is written
     setup_jax(x64=True)
     import numpy as np
 
@@ -532,7 +534,7 @@ def cmd_baseline(args) -> int:
         "pattern": info,
         "optimal_planned_cost": float(plan["cost"]),
         "wall_s_total": time.perf_counter() - t0,
-        "versions": _versions(),
+        "versions": versions,
     }
     records.write_baseline(out, doc)
     for path in report_simulation(out):
@@ -597,6 +599,7 @@ def cmd_walk(args) -> int:
                     f"{case_dir}'s {cfg[key]!r}"
                 )
     out = Path(args.out) if args.out else case_dir / "walk"
+    versions = _versions()  # before anything is written
     errors, gains = _errors_and_gains(args)
     shifts, shift_checks = None, None
     if args.weight_shift > 0:
@@ -675,7 +678,7 @@ def cmd_walk(args) -> int:
         "video": video,
         "filmstrip_error": error,
         "wall_s_total": time.perf_counter() - t0,
-        "versions": _versions(),
+        "versions": versions,
     }
     path = records.write_walk(out, res)
     print(f"wrote {path} in {res['wall_s_total']:.1f} s")
