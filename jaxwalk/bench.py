@@ -535,6 +535,7 @@ def bench_stabiliser(
     servo_kp=None,
     servo_kd=None,
     footstep_correction=(True,),
+    zmp_blend=None,
     trials: int = 10,
     steps: int = 10,
     jobs: int = 1,
@@ -547,7 +548,7 @@ def bench_stabiliser(
     The servo gains are the defaults, or every (servo_kp, servo_kd) of the given lists (a
     robot of another size needs its own: the Berkeley Humanoid falls with biped12's), each with
     the footstep correction on and/or off (`footstep_correction`: on the Berkeley Humanoid it
-    makes the lateral sway grow from step to step). A
+    makes the lateral sway grow from step to step) and each ZMP blend (`zmp_blend`, s). A
     setting's score is the fraction of walks (both plans, nominal and trials) that complete
     every step."""
     import concurrent.futures as cf
@@ -563,18 +564,23 @@ def bench_stabiliser(
     plans = ["optimum"] + (["baseline"] if (case / "baseline_plan.npz").is_file() else [])
     default = dataclasses.asdict(S.Gains())
     settings = []
-    for fc in footstep_correction:
-        for skp in servo_kp or (default["servo_kp"],):
-            for skd in servo_kd or (default["servo_kd"],):
-                base = {
-                    **default,
-                    "servo_kp": float(skp),
-                    "servo_kd": float(skd),
-                    "footstep_correction": bool(fc),
-                }
-                settings += [{**base, "balance": False}] + [
-                    {**base, "k_p": float(p), "k_c": float(c)} for p in k_p for c in k_c if c > p
-                ]
+    for blend in zmp_blend or (default["zmp_blend"],):
+        for fc in footstep_correction:
+            for skp in servo_kp or (default["servo_kp"],):
+                for skd in servo_kd or (default["servo_kd"],):
+                    base = {
+                        **default,
+                        "servo_kp": float(skp),
+                        "servo_kd": float(skd),
+                        "footstep_correction": bool(fc),
+                        "zmp_blend": float(blend),
+                    }
+                    settings += [{**base, "balance": False}] + [
+                        {**base, "k_p": float(p), "k_c": float(c)}
+                        for p in k_p
+                        for c in k_c
+                        if c > p
+                    ]
     seeds = [None] + [STABILISER_SEED + t for t in range(trials)]
     jobs_list = [(s, p, seed) for s in range(len(settings)) for p in plans for seed in seeds]
     t0 = time.perf_counter()
@@ -630,14 +636,14 @@ def _stabiliser_markdown(res: dict) -> str:
         "kp in N m/rad, kd in N m s/rad. "
         f"{res['wall_s']:.0f} s wall in {res['jobs']} processes.",
         "",
-        "| servo kp | servo kd | footstep correction | k_p (1/s) | k_c (1/s) | "
+        "| ZMP blend (s) | servo kp | servo kd | footstep correction | k_p (1/s) | k_c (1/s) | "
         + " | ".join(f"{p}: walked all steps | {p}: steps per walk | {p}: J/step" for p in plans)
         + " |",
-        "|---|---|---|---|---|" + "---|---|---|" * len(plans),
+        "|---|---|---|---|---|---|" + "---|---|---|" * len(plans),
     ]
     for row in res["settings"]:
         g = row["gains"]
-        head = [f"{g['servo_kp']:g}", f"{g['servo_kd']:g}"]
+        head = [f"{g.get('zmp_blend', 0.03):g}", f"{g['servo_kp']:g}", f"{g['servo_kd']:g}"]
         head.append("on" if g.get("footstep_correction", True) else "off")
         head += ["off", "off"] if not g["balance"] else [f"{g['k_p']:g}", f"{g['k_c']:g}"]
         cells = []

@@ -97,7 +97,8 @@ def cmd_bench(args) -> int:
         from jaxwalk.simulate import load_plan
 
         load_plan(args.case)  # names the missing folder or file
-        for name in ("k_p", "k_c") + tuple(n for n in ("servo_kp", "servo_kd") if getattr(args, n)):
+        optional = ("servo_kp", "servo_kd", "zmp_blend")
+        for name in ("k_p", "k_c") + tuple(n for n in optional if getattr(args, n)):
             _floats(args, name)
         _on_off(args.footstep_correction)
         if args.steps < 1:
@@ -139,6 +140,7 @@ def cmd_bench(args) -> int:
             servo_kp=_floats(args, "servo_kp") if args.servo_kp else None,
             servo_kd=_floats(args, "servo_kd") if args.servo_kd else None,
             footstep_correction=_on_off(args.footstep_correction),
+            zmp_blend=_floats(args, "zmp_blend") if args.zmp_blend else None,
             trials=args.trials,
             steps=args.steps,
             jobs=args.jobs,
@@ -269,6 +271,8 @@ def _check_sim_options(args) -> None:
         if not getattr(args, field) >= 0:
             flag = "--" + field.replace("_", "-")
             raise InputError(f"{flag} must be a gain >= 0, got {getattr(args, field)}")
+    if not args.zmp_blend >= 0:
+        raise InputError(f"--zmp-blend must be a duration >= 0 s, got {args.zmp_blend}")
     if args.out is not None:
         out_folder(args.out, create=False)  # made once the case is read
 
@@ -337,6 +341,12 @@ def _sim_options(p, what: str) -> None:
         ("--k-c", "k_c", "COM gain k_c of eq. 20, 1/s (stable on a linear pendulum if k_c > k_p)"),
         ("--servo-kp", "servo_kp", "joint position gain of the servos, N m/rad"),
         ("--servo-kd", "servo_kd", "joint velocity gain of the servos, N m s/rad"),
+        (
+            "--zmp-blend",
+            "zmp_blend",
+            "s over which the desired ZMP moves from the old stance foot to the new one after a "
+            "support change (paper Section V's fast interpolation; 0: an instant switch)",
+        ),
     ):
         p.add_argument(flag, dest=field, type=float, default=getattr(g, field), help=text)
 
@@ -357,6 +367,7 @@ def _errors_and_gains(args):
         k_c=args.k_c,
         servo_kp=args.servo_kp,
         servo_kd=args.servo_kd,
+        zmp_blend=args.zmp_blend,
     )
     return errors, gains
 
@@ -879,6 +890,12 @@ def main(argv=None) -> int:
         "--servo-kd",
         default=None,
         help="stabiliser: servo velocity gains to try, N m s/rad (default: simulate's)",
+    )
+    b.add_argument(
+        "--zmp-blend",
+        default=None,
+        help="stabiliser: ZMP blend durations after a support change to try, s (default: "
+        "simulate's)",
     )
     b.add_argument(
         "--footstep-correction",

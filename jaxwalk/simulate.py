@@ -72,7 +72,13 @@ class Gains:
             = 1.5, and the optimum used the least energy at (1, 1.5); the earlier (2, 6) made
             its lateral sway grow until it fell in all 11. Another robot needs its own.
         clik: closed-loop IK error gain, 1/s.
-        zmp_blend: duration of the desired-ZMP interpolation after a support change, s.
+        zmp_blend: duration of the desired-ZMP interpolation after a support change, s (the
+            paper's fast interpolation; 0: an instant switch). For that long the desired ZMP
+            lies partly under the foot that is lifting off, and the balancer pushes the COM
+            toward it: 30 ms cost the Berkeley Humanoid 0.5-0.6 J on every step after the
+            first (measured, nominal: 3.84-3.99 J per step against 3.20-3.32 J at 5 ms, the
+            plan 2.99 J), and biped12's paper optimum 8.64 against 7.48 J at 1 ms. The default
+            stays 30 ms until biped12's committed walks are rerun with a shorter one.
         balance: False turns eq. 20 off (x_c = x_d): plain joint tracking with feed-forward.
         footstep_correction: land each swing foot on its planned footprint in the world, not
             at the planned distance from where the stance foot really stands: the offset of

@@ -150,6 +150,7 @@ def test_an_empty_folder_or_a_file_is_not_a_case(capsys, tmp_path, command):
         (["--z-c", "-0.5"], "--z-c must be a COM height > 0 m, got -0.5"),
         (["--k-p", "-1"], "--k-p must be a gain >= 0, got -1.0"),
         (["--servo-kd", "nan"], "--servo-kd must be a gain >= 0, got nan"),
+        (["--zmp-blend", "-0.01"], "--zmp-blend must be a duration >= 0 s, got -0.01"),
     ],
 )
 def test_simulation_options_are_checked_first(capsys, case, options, message):
@@ -166,6 +167,7 @@ def test_simulation_options_are_checked_first(capsys, case, options, message):
         (["--case", "CASE", "--k-p", "-1"], "--k-p: gains must be >= 0"),
         (["--case", "CASE", "--trials", "-2"], "--trials must be >= 0, got -2"),
         (["--case", "CASE", "--footstep-correction", "yes"], "--footstep-correction: expected on"),
+        (["--case", "CASE", "--zmp-blend", "0.03,-1"], "--zmp-blend: gains must be >= 0"),
     ],
 )
 def test_bench_stabiliser_options_are_checked_first(capsys, case, tmp_path, options, message):

@@ -178,9 +178,11 @@ def test_bench_stabiliser_walks_each_setting_as_simulate_does(biped, reference, 
         k_p=(1.0, 3.0),
         k_c=(2.0,),
         footstep_correction=(True, False),
+        zmp_blend=(0.02,),
         trials=1,
         steps=2,
     )
+    assert {r["gains"]["zmp_blend"] for r in res["settings"]} == {0.02}
     got = [
         (r["gains"]["footstep_correction"], r["gains"]["balance"], r["gains"]["k_p"])
         for r in res["settings"]
@@ -205,7 +207,7 @@ def test_bench_stabiliser_walks_each_setting_as_simulate_does(biped, reference, 
         assert row["plans"]["optimum"]["steps_completed"] == want
     assert (tmp_path / "stabiliser.json").is_file()
     table = (tmp_path / "stabiliser.md").read_text()
-    assert "| on | off | off |" in table and "| off | 1 | 2 |" in table
+    assert "| on | off | off |" in table and "| off | 1 | 2 |" in table and "| 0.02 |" in table
 
 
 def test_the_default_stabiliser_walks_the_paper_optimum(biped):
