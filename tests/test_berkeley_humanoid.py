@@ -123,12 +123,13 @@ def test_its_planned_torques_overcome_the_joint_friction_mujoco_simulates(robot)
         assert misses[1] > 1.0, misses  # 0.1-1 N m missing: accelerations off by rad/s^2
 
 
-def test_its_committed_optimum_walks_at_a_steady_cost_without_the_footstep_correction(robot):
+def test_its_committed_optimum_walks_at_a_steady_cost_near_the_plan(robot):
     """results/berkeley's best step in closed loop (nominal model, its gains from
     results/bench/berkeley_stabiliser/). Without the footstep correction it walks 12 of 12
     steps and every step after the first costs about the same (the first starts on the plan's
     own state); with the correction its lateral sway grows from step to step (measured: it fell
-    in the 11th step), which is why results/berkeley walks without it."""
+    in the 11th step), which is why results/berkeley walks without it. With a short ZMP blend
+    at the support change each step executes close to the plan."""
     from dataclasses import replace
 
     from jaxwalk import io
@@ -146,3 +147,7 @@ def test_its_committed_optimum_walks_at_a_steady_cost_without_the_footstep_corre
     on = simulate(robot, ref, SimSettings(steps=12, gains=replace(gains, footstep_correction=True)))
     grown = np.asarray(on.cost_per_step[1:])
     assert on.fell or grown.max() > 1.3 * grown.min(), on.cost_per_step  # 3.7 -> 15.9 J, fell
+    # A 5 ms ZMP blend (its committed walk's) instead of 30 ms: every step within 20 % of the
+    # plan (measured: 3.20-3.32 J against 2.99 J)
+    quick = simulate(robot, ref, SimSettings(steps=12, gains=replace(gains, zmp_blend=0.005)))
+    assert not quick.fell and max(quick.cost_per_step) < 1.2 * float(plan["cost"]), quick
