@@ -49,7 +49,7 @@ name = "again"
 seed = {SMALL.seed}
 """
 CASES = ["seed0", "seed1", "again"]  # one problem: its programs compile once (persistent cache)
-TIMEOUT = 600.0  # s, per run; generous: the machine may be busy
+TIMEOUT = 1800.0  # s, per run: only a hang should reach it (beside other jobs 600 s did)
 
 
 def sweep_cmd(toml, out):
