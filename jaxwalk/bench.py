@@ -553,6 +553,7 @@ def bench_stabiliser(
     every step."""
     import concurrent.futures as cf
     import dataclasses
+    import itertools
     import multiprocessing as mp
 
     from jaxwalk import search
@@ -564,23 +565,17 @@ def bench_stabiliser(
     plans = ["optimum"] + (["baseline"] if (case / "baseline_plan.npz").is_file() else [])
     default = dataclasses.asdict(S.Gains())
     settings = []
-    for blend in zmp_blend or (default["zmp_blend"],):
-        for fc in footstep_correction:
-            for skp in servo_kp or (default["servo_kp"],):
-                for skd in servo_kd or (default["servo_kd"],):
-                    base = {
-                        **default,
-                        "servo_kp": float(skp),
-                        "servo_kd": float(skd),
-                        "footstep_correction": bool(fc),
-                        "zmp_blend": float(blend),
-                    }
-                    settings += [{**base, "balance": False}] + [
-                        {**base, "k_p": float(p), "k_c": float(c)}
-                        for p in k_p
-                        for c in k_c
-                        if c > p
-                    ]
+    for blend, fc, skp, skd in itertools.product(
+        zmp_blend or (default["zmp_blend"],),
+        footstep_correction,
+        servo_kp or (default["servo_kp"],),
+        servo_kd or (default["servo_kd"],),
+    ):
+        base = {**default, "servo_kp": float(skp), "servo_kd": float(skd),
+                "footstep_correction": bool(fc), "zmp_blend": float(blend)}  # fmt: skip
+        settings += [{**base, "balance": False}] + [
+            {**base, "k_p": float(p), "k_c": float(c)} for p in k_p for c in k_c if c > p
+        ]
     seeds = [None] + [STABILISER_SEED + t for t in range(trials)]
     jobs_list = [(s, p, seed) for s in range(len(settings)) for p in plans for seed in seeds]
     t0 = time.perf_counter()
@@ -643,7 +638,8 @@ def _stabiliser_markdown(res: dict) -> str:
     ]
     for row in res["settings"]:
         g = row["gains"]
-        head = [f"{g.get('zmp_blend', 0.03):g}", f"{g['servo_kp']:g}", f"{g['servo_kd']:g}"]
+        blend = g.get("zmp_blend", 0.03)  # records from before the axis ran at 0.03 s
+        head = [f"{blend:g}", f"{g['servo_kp']:g}", f"{g['servo_kd']:g}"]
         head.append("on" if g.get("footstep_correction", True) else "off")
         head += ["off", "off"] if not g["balance"] else [f"{g['k_p']:g}", f"{g['k_c']:g}"]
         cells = []

@@ -76,7 +76,7 @@ def _floats(args, name: str) -> tuple[float, ...]:
 def _on_off(text: str) -> tuple[bool, ...]:
     """--footstep-correction: a comma-separated list of on / off."""
     words = text.split(",")
-    if not words or any(w not in ("on", "off") for w in words):
+    if any(w not in ("on", "off") for w in words):
         raise InputError(f"--footstep-correction: expected on, off or on,off, got {text!r}")
     return tuple(w == "on" for w in words)
 

@@ -87,9 +87,9 @@ class Gains:
             the COM's, which sits between the feet. Without it the landing errors of the steps
             add up (with the default model errors, 1-8 cm after 12 steps). On the Berkeley
             Humanoid it makes the lateral sway grow from step to step (its best step fell in
-            the 11th with it, walks 12 of 12 at a steady cost without it, 1-1.7 cm off its
-            footprints after 10): `jaxwalk bench stabiliser --footstep-correction on,off`
-            says which a robot needs.
+            the 11th with it and walks 12 of 12 at a steady cost without it, its stance foot
+            3.1 cm beside its footprint after 10 steps): `jaxwalk bench stabiliser
+            --footstep-correction on,off` says which a robot needs.
     """
 
     servo_kp: float = 1500.0
