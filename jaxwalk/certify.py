@@ -78,8 +78,9 @@ def kkt(problem: P.Problem, x, lam_eq, lam_in, tol=TOL, stat_tol=STAT_TOL, comp_
     return Certificate(ok, feasible, max_v, stat, comp, s_d, s_c)
 
 
-@functools.partial(jax.jit, static_argnames=("problem",))
-def _certify_batch(problem, x, lam_eq, lam_in, tols):
+@jax.jit
+def _certify_batch(problem, x, lam_eq, lam_in, tols):  # one program per robot and layout
+    problem = problem.astype(x.dtype)
     return jax.vmap(lambda *a: kkt(problem, *a, *tols))(x, lam_eq, lam_in)
 
 
@@ -175,7 +176,12 @@ def certify_kkt_point(
     return Certificate(**fields), lam_eq, lam_in
 
 
-@functools.cache
 def jacobian(problem: P.Problem):
-    """jit of `problem.nlp_jacobian`: (f, c_eq, c_in, grad f, J_eq, J_in) at one point."""
-    return jax.jit(P.nlp_jacobian(problem))
+    """`problem.nlp_jacobian`, compiled once per robot and layout: x -> (f, c_eq, c_in,
+    grad f, J_eq, J_in) at one point."""
+    return functools.partial(_jacobian, problem)
+
+
+@jax.jit
+def _jacobian(problem, x):
+    return P.nlp_jacobian(problem.astype(x.dtype))(x)

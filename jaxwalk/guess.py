@@ -13,6 +13,7 @@ the guess already clears the floor and keeps the feet apart from the start.
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -66,7 +67,7 @@ def solve_ik(problem: Problem, q0, pelvis_pos, pelvis_rot, swing_pos, iters=IK_I
 
     Returns: (q (12,), residual norm ()).
     """
-    lo, hi = (jnp.asarray(a, q0.dtype) for a in problem.angle_limit.T)
+    lo, hi = jnp.asarray(problem.angle_limit, q0.dtype).T
 
     def res(q):
         return _pose_residual(problem, q, pelvis_pos, pelvis_rot, swing_pos)
@@ -85,14 +86,36 @@ def solve_ik(problem: Problem, q0, pelvis_pos, pelvis_rot, swing_pos, iters=IK_I
 POSE_TRIES = 4  # random pelvis poses tried per start until one solves the IK
 
 
-def random_pelvis(problem: Problem, key, n, tries=POSE_TRIES):
+class GuessInputs(NamedTuple):
+    """The numbers of a case that the guesses need beyond its Problem, computed on the host
+    (`guess_inputs`) and passed traced, so that the compiled guesses serve every gait."""
+
+    seed_q: jax.Array  # (12,) the IK's bent-knee seed (`_initial_q`)
+    box: jax.Array  # (2, 2, 6) random pelvis pose box (lo, hi) at t = 0 and at t_f
+
+
+def guess_inputs(problem: Problem) -> GuessInputs:
+    """`GuessInputs` of a problem with concrete numbers (not inside a trace of its gait)."""
+    box = np.zeros((2, 2, 6))
+    if problem.periodic:
+        box[0] = box[1] = _pelvis_box(problem, float(problem.start[0]))
+    else:
+        for b in (0, 1):
+            if problem.free_q[b]:
+                target = problem.start if b == 0 else problem.end
+                box[b] = _pelvis_box(problem, float(target[0]), at_rest=problem.layout.rest[b])
+    return GuessInputs(np.asarray(_initial_q(problem, jnp.float64)), box)
+
+
+def random_pelvis(problem: Problem, key, n, tries=POSE_TRIES, inputs: GuessInputs | None = None):
     """Random pelvis poses at t = 0 in a box between the feet: position (n, tries, 3), rpy
     (n, tries, 3). Start i's poses are drawn from fold_in(key, i) alone, so the first K starts
     of any search are the starts of a K-start search with the same seed."""
-    lo, hi = _pelvis_box(problem, -problem.case.stride)
+    inputs = guess_inputs(problem) if inputs is None else inputs
+    lo, hi = jnp.asarray(inputs.box[0, 0]), jnp.asarray(inputs.box[0, 1])
     keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n))
     u = jax.vmap(lambda k: jax.random.uniform(k, (tries, 6)))(keys)
-    box = jnp.asarray(lo)[None, None] + u * jnp.asarray(hi - lo)[None, None]
+    box = lo[None, None] + u * (hi - lo)[None, None]
     return box[..., :3], box[..., 3:]
 
 
@@ -103,10 +126,10 @@ def _pelvis_box(problem: Problem, swing_x: float, at_rest: bool = False):
     hips. A pose at rest in single support has its COM over the stance sole (its ZMP is the
     COM's projection), so there the box sits over the stance foot instead.
     """
-    c = problem.case
+    width = float(problem.gait.width)
     reach = leg_reach(problem.robot)
     hip_y = hip_half_width(problem.robot)
-    horiz = np.hypot(abs(swing_x) / 2, max(c.width / 2 - hip_y, 0.0))
+    horiz = np.hypot(abs(swing_x) / 2, max(width / 2 - hip_y, 0.0))
     z_top = np.sqrt(max(reach**2 - horiz**2, 0.0)) - _hip_height(problem.robot)
     if at_rest:
         x_lo, x_hi, y_lo, y_hi = -0.02, 0.02, -0.03, 0.03
@@ -114,7 +137,7 @@ def _pelvis_box(problem: Problem, swing_x: float, at_rest: bool = False):
         x_lo, x_hi = sorted((0.75 * swing_x, 0.25 * swing_x))
         if x_hi - x_lo < 0.04:  # feet nearly side by side
             x_lo, x_hi = (x_lo + x_hi) / 2 - 0.02, (x_lo + x_hi) / 2 + 0.02
-        y_lo, y_hi = -c.width / 2 - 0.02, -c.width / 2 + 0.02
+        y_lo, y_hi = -width / 2 - 0.02, -width / 2 + 0.02
     z_lo = _lowest_height(problem, swing_x, (x_lo + x_hi) / 2, (y_lo + y_hi) / 2, z_top)
     lo = np.array([x_lo, y_lo, z_lo, -0.08, -0.08, -0.08])
     hi = np.array([x_hi, y_hi, z_top - 0.02, 0.08, 0.08, 0.08])
@@ -129,18 +152,19 @@ def _lowest_height(problem: Problem, swing_x: float, x: float, y: float, z_top: 
     heights where its legs reach, not mostly where no start can stand (biped12 reaches the
     whole range: its box is unchanged)."""
     zs = np.arange(z_top - 0.12, z_top - 0.02 + 1e-9, 0.005)
-    swing = np.array([swing_x, -problem.case.width, 0.0])
+    swing = np.array([swing_x, -float(problem.gait.width), 0.0])
     xyz = np.stack([np.full_like(zs, x), np.full_like(zs, y), zs], -1)
+    seed = np.asarray(_initial_q(problem, jnp.float64))
     with jax.ensure_compile_time_eval():  # constants of the robot and the gait, also in a jit
-        ok = np.asarray(_level_ik_errors(problem, xyz, swing)) < 1e-4
+        ok = np.asarray(_level_ik_errors(problem, seed, xyz, swing)) < 1e-4
     return float(zs[np.argmax(ok)]) if ok.any() else float(zs[0])
 
 
-@functools.partial(jax.jit, static_argnames=("problem",))
-def _level_ik_errors(problem: Problem, xyz, swing):
+@jax.jit
+def _level_ik_errors(problem: Problem, seed, xyz, swing):
     """IK residuals (K,) with the pelvis level at the positions xyz (K, 3) and the swing sole
-    flat at `swing` (3,)."""
-    seed = _initial_q(problem, xyz.dtype)
+    flat at `swing` (3,), from the IK seed `seed` (12,)."""
+    problem = problem.astype(xyz.dtype)
     level = _rpy_matrix(jnp.zeros(3, xyz.dtype))
 
     def err(p):
@@ -184,8 +208,9 @@ def _hip_height(robot) -> float:
 def _initial_q(problem: Problem, dtype):
     """A bent-knee seed for the IK: the knees bent by 0.6 rad, every other joint at 0 (inside
     its range). A knee is a joint named so, or one whose range starts at 0 (it bends one way
-    only: a robot that names its knee `KFE`); a straight knee is a singular seed."""
-    lo, hi = problem.angle_limit.T
+    only: a robot that names its knee `KFE`); a straight knee is a singular seed. On the host
+    (`guess_inputs`): the problem's numbers must be concrete."""
+    lo, hi = np.asarray(problem.angle_limit).T
     q = np.clip(np.zeros(12), lo + 1e-3, hi - 1e-3)
     for k, n in enumerate(problem.robot.leg_joints):
         if "knee" in n.lower() or abs(lo[k]) < 1e-9 < hi[k]:
@@ -193,7 +218,7 @@ def _initial_q(problem: Problem, dtype):
     return jnp.asarray(q, dtype)
 
 
-def start_configurations(problem: Problem, key, n, dtype=jnp.float32):
+def start_configurations(problem: Problem, key, n, dtype=jnp.float32, inputs=None):
     """n start configurations with both soles on their footprints (eq. 6).
 
     Each start tries POSE_TRIES random pelvis poses of its own (`random_pelvis`) and keeps the
@@ -202,9 +227,10 @@ def start_configurations(problem: Problem, key, n, dtype=jnp.float32):
     Returns: q0 (n, 12), pelvis position (n, 3), pelvis rpy (n, 3), n_ik_ok () the number of
     starts whose IK converged.
     """
-    pos, rpy = random_pelvis(problem, key, n)
+    inputs = guess_inputs(problem) if inputs is None else inputs
+    pos, rpy = random_pelvis(problem, key, n, inputs=inputs)
     pos, rpy = pos.astype(dtype), rpy.astype(dtype)
-    seed = _initial_q(problem, dtype)
+    seed = jnp.asarray(inputs.seed_q, dtype)
     swing = jnp.asarray(problem.start, dtype)
 
     def one(p, a):
@@ -234,9 +260,10 @@ def line_guess(problem: Problem, q0):
     return q0[..., :, None] * (1 - s)[None, None] + qf[..., :, None] * s[None, None]
 
 
-def _fit_matrix(problem: Problem, t) -> np.ndarray:
-    """Least-squares map from sampled joint angles (K * 12,) to the free parameters."""
-    b = spline.basis(problem.n_ctrl, t, problem.case.step_time)[0]  # (Np, K)
+def _fit_matrix(problem: Problem, s) -> np.ndarray:
+    """Least-squares map from joint angles (K * 12,) sampled at the normalised times s (K,) to
+    the free parameters (the same for every gait of a layout)."""
+    b = spline.unit_basis(problem.n_ctrl, s)[0]  # (Np, K)
     n_free = problem.n_free
     cols = []
     for i in range(n_free):
@@ -252,18 +279,18 @@ def _fit_matrix(problem: Problem, t) -> np.ndarray:
 
 def arc_guess(problem: Problem, q0, pelvis_pos, pelvis_rpy, height=None):
     """Full control points (S, 12, Np) from IK along a lifted swing-foot arc."""
-    c = problem.case
     robot = problem.robot
     dtype = q0.dtype
-    h = height if height is not None else c.constraints.floor_clearance + 0.04
-    t = np.linspace(0.0, c.step_time, ARC_SAMPLES)
-    s = t / c.step_time
+    g = problem.astype(dtype).gait
+    h = height if height is not None else g.bounds.floor_clearance + 0.04
+    s = np.linspace(0.0, 1.0, ARC_SAMPLES)  # t / t_f
     blend = 3 * s**2 - 2 * s**3
-    swing = np.stack(
+    bump = np.sin(np.pi * s) ** 2 * (s > 0) * (s < 1)
+    swing = jnp.stack(
         [
-            -c.stride + 2 * c.stride * blend,
-            np.full_like(s, -c.width),
-            h * np.sin(np.pi * s) ** 2 * (s > 0) * (s < 1),
+            g.start[0] + (g.end[0] - g.start[0]) * jnp.asarray(blend, dtype),
+            jnp.broadcast_to(-g.width, s.shape),
+            h * jnp.asarray(bump, dtype),
         ],
         -1,
     )
@@ -279,12 +306,12 @@ def arc_guess(problem: Problem, q0, pelvis_pos, pelvis_rpy, height=None):
         return q, q
 
     def per_start(q0_s, pos_s, rpy_s):
-        _, qs = jax.lax.scan(one, q0_s, (pos_s, rpy_s, jnp.asarray(swing, dtype)))
+        _, qs = jax.lax.scan(one, q0_s, (pos_s, rpy_s, swing))
         return qs  # (K, 12)
 
     qs = jax.vmap(per_start, in_axes=(0, 1, 1))(q0, pel_pos, pel_rpy)  # (S, K, 12)
     qs = qs.at[:, 0].set(q0).at[:, -1].set(qf)
-    fit = jnp.asarray(_fit_matrix(problem, t), dtype)
+    fit = jnp.asarray(_fit_matrix(problem, s), dtype)
     x = qs.reshape(qs.shape[0], -1) @ fit.T
     return problem.ctrl(x)
 
@@ -297,19 +324,19 @@ def _rpy_of(rot):
     return jnp.stack([roll, pitch, yaw], -1)
 
 
-def _boundary_configurations(problem: Problem, key, n, b: int, dtype):
+def _boundary_configurations(problem: Problem, key, n, b: int, dtype, inputs: GuessInputs):
     """Start i's configuration at boundary b (0: t = 0, 1: t_f) of a fixed step: the given
     angles, or IK from random pelvis poses of its own (drawn from fold_in(fold_in(key, i), b)),
     the first that solved. Returns q (n, 12) and whether the IK solved (n,)."""
-    bnd = problem.boundary[b]
+    bnd = jnp.asarray(problem.boundary[b], dtype)
     if not problem.free_q[b]:
-        return jnp.broadcast_to(jnp.asarray(bnd[0], dtype), (n, 12)), jnp.ones((n,), bool)
+        return jnp.broadcast_to(bnd[0], (n, 12)), jnp.ones((n,), bool)
     target = problem.start if b == 0 else problem.end
-    lo, hi = _pelvis_box(problem, float(target[0]), at_rest=not (bnd[1].any() or bnd[2].any()))
+    lo, hi = (jnp.asarray(a, dtype) for a in inputs.box[b])
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.fold_in(key, i), b))(jnp.arange(n))
     u = jax.vmap(lambda k: jax.random.uniform(k, (POSE_TRIES, 6), dtype))(keys)
-    box = jnp.asarray(lo, dtype)[None, None] + u * jnp.asarray(hi - lo, dtype)[None, None]
-    seed = _initial_q(problem, dtype)
+    box = lo[None, None] + u * (hi - lo)[None, None]
+    seed = jnp.asarray(inputs.seed_q, dtype)
     swing = tuple(jnp.asarray(target, dtype))
 
     def one(pose):
@@ -329,7 +356,7 @@ def _pelvis_pose(problem: Problem, q):
     return sp.stack(pel.pos), _rpy_of(pel.rot)
 
 
-def fixed_guesses(problem: Problem, key, n, strategy: str, dtype):
+def fixed_guesses(problem: Problem, key, n, strategy: str, dtype, inputs: GuessInputs):
     """(n, 12, Np) initial control points of a fixed-configuration step, and the IK count.
 
     The boundary angles are the given ones or random-pose IK (`_boundary_configurations`); the
@@ -339,20 +366,26 @@ def fixed_guesses(problem: Problem, key, n, strategy: str, dtype):
     sideways, forward and vertical excursion at mid-step of its own per start (fold_in(key, i)
     then 2), so that starts differ even where both boundaries are given.
     """
-    c = problem.case
-    q0, ok0 = _boundary_configurations(problem, key, n, 0, dtype)
-    qf, ok1 = _boundary_configurations(problem, key, n, 1, dtype)
-    t = np.linspace(0.0, c.step_time, ARC_SAMPLES)
-    s = t / c.step_time
+    g = problem.astype(dtype).gait
+    q0, ok0 = _boundary_configurations(problem, key, n, 0, dtype, inputs)
+    qf, ok1 = _boundary_configurations(problem, key, n, 1, dtype, inputs)
+    s = np.linspace(0.0, 1.0, ARC_SAMPLES)  # t / t_f
     blend = 3 * s**2 - 2 * s**3
     bj = jnp.asarray(blend, dtype)[None, :, None]
     if strategy == "line":
         qs = q0[:, None] * (1 - bj) + qf[:, None] * bj  # (n, K, 12)
     elif strategy == "arc":
-        h = c.constraints.floor_clearance + 0.04
-        x0, x1 = float(problem.start[0]), float(problem.end[0])
+        h = g.bounds.floor_clearance + 0.04
+        x0, x1 = g.start[0], g.end[0]
         bump = np.sin(np.pi * s) ** 2 * (s > 0) * (s < 1)
-        swing = np.stack([x0 + (x1 - x0) * blend, np.full_like(s, -c.width), h * bump], -1)
+        swing = jnp.stack(
+            [
+                x0 + (x1 - x0) * jnp.asarray(blend, dtype),
+                jnp.broadcast_to(-g.width, s.shape),
+                h * jnp.asarray(bump, dtype),
+            ],
+            -1,
+        )
         (p0, r0), (p1, r1) = _pelvis_pose(problem, q0), _pelvis_pose(problem, qf)
         keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.fold_in(key, i), 2))(jnp.arange(n))
         u = jax.vmap(lambda k: jax.random.uniform(k, (3,), dtype, -1.0, 1.0))(keys)
@@ -367,7 +400,7 @@ def fixed_guesses(problem: Problem, key, n, strategy: str, dtype):
             return q, q
 
         def per_start(q0_s, pos_s, rpy_s):
-            return jax.lax.scan(one, q0_s, (pos_s, rpy_s, jnp.asarray(swing, dtype)))[1]
+            return jax.lax.scan(one, q0_s, (pos_s, rpy_s, swing))[1]
 
         qs = jax.vmap(per_start)(q0, pel_pos, pel_rpy)
         qs = qs.at[:, 0].set(q0).at[:, -1].set(qf)
@@ -380,19 +413,20 @@ def fixed_guesses(problem: Problem, key, n, strategy: str, dtype):
         cols = cols.at[..., 0].set(q0)
     if tail:
         cols = cols.at[..., -1].set(qf)
-    b = jnp.asarray(spline.basis(c.n_ctrl, t, c.step_time)[0], dtype)  # (Np, K)
+    b = jnp.asarray(spline.unit_basis(problem.n_ctrl, s)[0], dtype)  # (Np, K)
     rest = jnp.einsum("sjn,nk->skj", problem.ctrl(cols.reshape(n, -1)), b)  # the boundaries' part
     inner = np.arange(lead, k - tail)
-    fit = jnp.asarray(_inner_fit_matrix(problem, t, inner), dtype)  # (12 * inner, K * 12)
+    fit = jnp.asarray(_inner_fit_matrix(problem, s, inner), dtype)  # (12 * inner, K * 12)
     x_in = (qs - rest).reshape(n, -1) @ fit.T
     cols = cols.at[..., inner].set(x_in.reshape(n, 12, len(inner)))
     return problem.ctrl(cols.reshape(n, -1)), jnp.sum(ok0 & ok1)
 
 
-def _inner_fit_matrix(problem: Problem, t, inner) -> np.ndarray:
-    """Least-squares map from sampled joint angles (K * 12,) to the interior parameters
-    (columns `inner` of every joint) of a fixed step, the boundaries held."""
-    b = spline.basis(problem.n_ctrl, t, problem.case.step_time)[0]  # (Np, K)
+def _inner_fit_matrix(problem: Problem, s, inner) -> np.ndarray:
+    """Least-squares map from joint angles (K * 12,) sampled at the normalised times s (K,) to
+    the interior parameters (columns `inner` of every joint) of a fixed step, the boundaries
+    held."""
+    b = spline.unit_basis(problem.n_ctrl, s)[0]  # (Np, K)
     k = problem.n_free // 12
     cols = []
     with jax.ensure_compile_time_eval():  # numbers, though asked for inside a jit
@@ -405,11 +439,15 @@ def _inner_fit_matrix(problem: Problem, t, inner) -> np.ndarray:
     return np.linalg.pinv(np.stack(cols, 1))
 
 
-def initial_guesses(problem: Problem, key, n, strategy: str, dtype=jnp.float32):
-    """(n, 12, Np) initial control points for `strategy` ("line" or "arc") and the IK count."""
-    if not problem.case.periodic:
-        return fixed_guesses(problem, key, n, strategy, dtype)
-    q0, pos, rpy, n_ok = start_configurations(problem, key, n, dtype)
+def initial_guesses(problem: Problem, key, n, strategy: str, dtype=jnp.float32, inputs=None):
+    """(n, 12, Np) initial control points for `strategy` ("line" or "arc") and the IK count.
+
+    Traceable in the problem's numbers when `inputs` (`guess_inputs` of the same problem) are
+    given; without them the problem must be concrete, and they are computed here."""
+    inputs = guess_inputs(problem) if inputs is None else inputs
+    if not problem.periodic:
+        return fixed_guesses(problem, key, n, strategy, dtype, inputs)
+    q0, pos, rpy, n_ok = start_configurations(problem, key, n, dtype, inputs)
     if strategy == "line":
         return line_guess(problem, q0), n_ok
     if strategy == "arc":

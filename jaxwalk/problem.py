@@ -48,98 +48,157 @@ TIGHTEN = {"joint_torque", "friction"}
 POWER_SMOOTHING = 0.1  # W: surrogate max(0, P) ~ (P + sqrt(P^2 + eps^2)) / 2
 
 
+class Layout(NamedTuple):
+    """What a compiled search is specialised to besides the robot: the sizes, and which rows
+    exist. Equal layouts (and the same robot) share one compiled program whatever the gait."""
+
+    periodic: bool
+    n_ctrl: int  # Np
+    n_via: int
+    n_dense: int  # cost samples of the exact eq. 5
+    first_sample: int  # 1: the t = 0 rows of the kinematic groups are left out (`_first_sample`)
+    free_q: tuple[bool, bool]  # fixed step: the angles at t = 0 / t_f are decision variables
+    moving: tuple[bool, bool]  # fixed step: the joint rates given at t = 0 / t_f are not all 0
+    rest: tuple[bool, bool]  # fixed step: the rates and accelerations given there are all 0
+
+
+class Bounds(NamedTuple):
+    """The case's constraint settings that enter the constraint values (config.Constraints)."""
+
+    knee_distance: jax.Array
+    ankle_distance: jax.Array
+    floor_clearance: jax.Array
+    floor_ramp: jax.Array
+    footprint_margin: jax.Array
+    friction: jax.Array
+    torsion_radius: jax.Array
+    zmp_margin: jax.Array
+
+
+class Gait(NamedTuple):
+    """Every number of a case that a compiled search reads: arrays, traced, never constants of
+    the program (numpy on the host; leaves of the Problem pytree)."""
+
+    step_time: jax.Array  # () s
+    width: jax.Array  # () m
+    start: jax.Array  # (3,) swing sole target at t = 0, m
+    end: jax.Array  # (3,) swing sole target at t = t_f, m
+    angle_limit: jax.Array  # (12, 2) rad
+    speed_limit: jax.Array  # (12,) rad/s
+    torque_limit: jax.Array  # (12, 2) N m
+    via_t: jax.Array  # (Nv,) s
+    via_basis: jax.Array  # (3, Np, Nv)
+    dense_t: jax.Array  # (K,) s
+    dense_basis: jax.Array  # (3, Np, K)
+    bounds: Bounds
+    # fixed-configuration step: (q, qd, qdd) at t = 0 and t_f, (2, 3, 12); NaN angles are free
+    boundary: jax.Array | None
+
+
+@jax.tree_util.register_pytree_node_class
 @dataclasses.dataclass(frozen=True, eq=False)
 class Problem:
-    """A resolved case: static sizes, limits and precomputed spline bases (numpy).
+    """A resolved case: the robot and the layout (static), the gait's numbers (traced).
 
-    Hashable by identity, so it can be a static argument of jit.
+    A pytree: its leaves are `gait`'s arrays, and its structure is (robot, layout), so that a
+    jitted function of a Problem compiles once per robot and layout, not once per case.
+    `case` is the configuration it was made from, for the host only: inside a compiled function
+    it is None, so that nothing traced can read a gait number as a constant. Hashable by identity,
+    so it can also be a static argument of jit (the initial guesses, which compute the start
+    boxes on the host).
     """
 
     robot: Robot
-    case: CaseConfig
-    via_t: np.ndarray  # (Nv,) s
-    via_basis: np.ndarray  # (3, Np, Nv)
-    dense_t: np.ndarray  # (K,) s
-    dense_basis: np.ndarray  # (3, Np, K)
-    angle_limit: np.ndarray  # (12, 2) rad
-    speed_limit: np.ndarray  # (12,) rad/s
-    torque_limit: np.ndarray  # (12, 2) N m
-    start: np.ndarray  # (3,) swing sole target at t = 0, m
-    end: np.ndarray  # (3,) swing sole target at t = t_f, m
-    # fixed-configuration step: (q, qd, qdd) at t = 0 and t_f, (2, 3, 12); NaN angles are free
-    boundary: np.ndarray | None = None
+    layout: Layout
+    gait: Gait
+    case: CaseConfig | None = None
+
+    def tree_flatten(self):
+        return (self.gait,), (self.robot, self.layout)
+
+    @classmethod
+    def tree_unflatten(cls, aux, children):
+        return cls(aux[0], aux[1], children[0])
+
+    def astype(self, dtype) -> Problem:
+        """The same problem with its floating gait numbers in dtype (the search's)."""
+        gait = jax.tree.map(lambda a: jnp.asarray(a, dtype), self.gait)
+        return Problem(self.robot, self.layout, gait, self.case)
 
     @property
     def n_ctrl(self) -> int:
-        return self.case.n_ctrl
+        return self.layout.n_ctrl
+
+    @property
+    def periodic(self) -> bool:
+        return self.layout.periodic
 
     @property
     def free_q(self) -> tuple[bool, bool]:
         """Whether the angles at t = 0 and at t_f are decision variables (fixed step only)."""
-        if self.boundary is None:
-            return (False, False)
-        return tuple(bool(np.isnan(self.boundary[b, 0]).any()) for b in (0, 1))
+        return self.layout.free_q
+
+    via_t = property(lambda self: self.gait.via_t)
+    via_basis = property(lambda self: self.gait.via_basis)
+    dense_t = property(lambda self: self.gait.dense_t)
+    dense_basis = property(lambda self: self.gait.dense_basis)
+    angle_limit = property(lambda self: self.gait.angle_limit)
+    speed_limit = property(lambda self: self.gait.speed_limit)
+    torque_limit = property(lambda self: self.gait.torque_limit)
+    start = property(lambda self: self.gait.start)
+    end = property(lambda self: self.gait.end)
+    boundary = property(lambda self: self.gait.boundary)
 
     @property
     def n_free(self) -> int:
-        if self.case.periodic:
-            return 12 * spline.n_free(self.case.n_ctrl)
-        return 12 * (spline.n_free(self.case.n_ctrl, periodic=False) + sum(self.free_q))
+        if self.periodic:
+            return 12 * spline.n_free(self.n_ctrl)
+        return 12 * (spline.n_free(self.n_ctrl, periodic=False) + sum(self.free_q))
 
     def ctrl(self, x):
         """Full control points (..., 12, Np) from the decision vector (..., n_free).
 
         Linear for the periodic step; affine for a fixed one (`ctrl_linear` plus the control
         points the given boundary states fix)."""
-        if self.case.periodic:
+        if self.periodic:
             return self.ctrl_linear(x)
-        return self._fixed_ctrl(x, self.boundary)
+        x = jnp.asarray(x)
+        bnd = jnp.asarray(self.boundary, x.dtype)
+        shape = x.shape[:-1] + (12,)
+        ends = []
+        for b, free_q in enumerate(self.free_q):  # the given part: rates, and angles not free
+            q = jnp.zeros(shape, x.dtype) if free_q else jnp.broadcast_to(bnd[b, 0], shape)
+            qd, qdd = (jnp.broadcast_to(bnd[b, i], shape) for i in (1, 2))
+            ends.append(spline.boundary_ctrl(q, qd, qdd, self.n_ctrl, self.gait.step_time))
+        inner = jnp.zeros(x.shape[:-1] + (12, self.n_ctrl - 6), x.dtype)
+        return self.ctrl_linear(x) + jnp.concatenate([ends[0], inner, ends[1]], -1)
 
     def ctrl_linear(self, x):
         """The linear part of `ctrl` (all of it for the periodic step): what derivatives and
-        transposes act on."""
+        transposes act on. It does not depend on the gait's numbers: a free boundary angle q
+        is the three control points (q, q, q)."""
         x = jnp.asarray(x)
-        if self.case.periodic:
+        if self.periodic:
             free = x.reshape(x.shape[:-1] + (12, self.n_ctrl - 3))
             return spline.periodic_ctrl(free, self.robot.mirror_index, self.robot.mirror_sign)
-        return self._fixed_ctrl(x, np.zeros_like(self.boundary))
-
-    def _fixed_ctrl(self, x, boundary):
-        x = jnp.asarray(x)
         k = self.n_free // 12
         free = x.reshape(x.shape[:-1] + (12, k))
         start_free, end_free = self.free_q
+        zero = jnp.zeros(x.shape[:-1] + (12, 3), x.dtype)
+        head = jnp.repeat(free[..., :1], 3, -1) if start_free else zero
+        tail = jnp.repeat(free[..., -1:], 3, -1) if end_free else zero
         inner = free[..., int(start_free) : k - int(end_free)]
-
-        shape = x.shape[:-1] + (12,)
-
-        def state(b, free_q, q):
-            qd, qdd = (
-                jnp.broadcast_to(jnp.asarray(boundary[b, i], x.dtype), shape) for i in (1, 2)
-            )
-            return (
-                q if free_q else jnp.broadcast_to(jnp.asarray(boundary[b, 0], x.dtype), shape),
-                qd,
-                qdd,
-            )
-
-        return spline.fixed_ctrl(
-            inner,
-            state(0, start_free, free[..., 0]),
-            state(1, end_free, free[..., -1]),
-            self.n_ctrl,
-            self.case.step_time,
-        )
+        return jnp.concatenate([head, inner, tail], -1)
 
     def x_of(self, ctrl):
         """Decision vector of full control points (inverse of `ctrl`)."""
-        if self.case.periodic:
+        if self.periodic:
             free = spline.periodic_free(ctrl)
             return free.reshape(free.shape[:-2] + (-1,))
         ctrl = jnp.asarray(ctrl)
         parts = [ctrl[..., 3:-3]]
         start_free, end_free = self.free_q
-        n, tf = self.n_ctrl, self.case.step_time
+        n, tf = self.n_ctrl, self.gait.step_time
         if start_free:
             parts.insert(0, spline.boundary_state(ctrl[..., :3], n, tf)[0][..., None])
         if end_free:
@@ -166,23 +225,45 @@ def make_problem(robot: Robot, case: CaseConfig) -> Problem:
         for k, n in enumerate(robot.leg_joints):
             if "knee" in n:
                 angle[k] = c.knee_range
-    tf = case.step_time
-    via_t = np.linspace(0.0, tf, case.n_via)
-    dense_t = np.linspace(0.0, tf, case.solver.cost_samples)
-    return Problem(
-        robot=robot,
-        case=case,
-        via_t=via_t,
-        via_basis=spline.basis(case.n_ctrl, via_t, tf),
-        dense_t=dense_t,
-        dense_basis=spline.basis(case.n_ctrl, dense_t, tf),
-        angle_limit=angle,
-        speed_limit=robot.speed_limit * c.speed_scale,
-        torque_limit=robot.torque_limit * c.torque_scale,
+    tf = float(case.step_time)
+    scale = spline.time_scale(case.n_ctrl, tf)[:, None, None]
+    via_s = np.linspace(0.0, 1.0, case.n_via)
+    dense_s = np.linspace(0.0, 1.0, case.solver.cost_samples)
+    boundary = _boundary(case)
+    speed = robot.speed_limit * c.speed_scale
+    free_q = (False, False)
+    moving = rest = (False, False)
+    if boundary is not None:
+        free_q = tuple(bool(np.isnan(boundary[b, 0]).any()) for b in (0, 1))
+        moving = tuple(bool(boundary[b, 1].any()) for b in (0, 1))
+        rest = tuple(not (boundary[b, 1].any() or boundary[b, 2].any()) for b in (0, 1))
+    f = np.float64
+    gait = Gait(
+        step_time=f(tf),
+        width=f(case.width),
         start=np.array([case.swing_x()[0], -case.width, 0.0]),
         end=np.array([case.swing_x()[1], -case.width, 0.0]),
-        boundary=_boundary(case),
+        angle_limit=angle,
+        speed_limit=speed,
+        torque_limit=robot.torque_limit * c.torque_scale,
+        via_t=via_s * tf,
+        via_basis=spline.unit_basis(case.n_ctrl, via_s) * scale,
+        dense_t=dense_s * tf,
+        dense_basis=spline.unit_basis(case.n_ctrl, dense_s) * scale,
+        bounds=Bounds(*(f(getattr(c, k)) for k in Bounds._fields)),
+        boundary=boundary,
     )
+    layout = Layout(
+        periodic=bool(case.periodic),
+        n_ctrl=int(case.n_ctrl),
+        n_via=int(case.n_via),
+        n_dense=int(case.solver.cost_samples),
+        first_sample=_first_sample(robot, case.periodic, angle, speed),
+        free_q=free_q,
+        moving=moving,
+        rest=rest,
+    )
+    return Problem(robot=robot, layout=layout, gait=gait, case=case)
 
 
 class StepEval(NamedTuple):
@@ -256,31 +337,30 @@ def virtual_floor(problem: Problem, x, y):
     at both ends, so f is continuously differentiable; it reaches the same heights at the same
     distances.
     """
-    c = problem.case.constraints
+    c = problem.gait.bounds
     rear, front, hw = problem.robot.sole_rect
     m = c.footprint_margin
     d = None
-    for cx in (float(problem.start[0]), float(problem.end[0])):
+    for cx in (problem.start[0], problem.end[0]):
         dx = jnp.maximum(jnp.maximum(cx - rear - m - x, x - cx - front - m), 0.0)
-        dy = jnp.maximum(jnp.abs(y + problem.case.width) - hw - m, 0.0)
+        dy = jnp.maximum(jnp.abs(y + problem.gait.width) - hw - m, 0.0)
         di = jnp.sqrt(dx * dx + dy * dy + 1e-12) - 1e-6
         d = di if d is None else jnp.minimum(d, di)
     u = jnp.clip(d / c.floor_ramp, 0.0, 1.0)
     return c.floor_clearance * u * u * (3.0 - 2.0 * u)
 
 
-def _first_sample(problem: Problem) -> int:
+def _first_sample(robot: Robot, periodic: bool, angle_limit, speed_limit) -> int:
     """1 where the t = 0 rows of the kinematic groups (angle, speed, self-collision) are mirror
     copies of the t_f rows and are left out: periodic gait, limits symmetric under mirroring."""
-    if not problem.case.periodic:
+    if not periodic:
         return 0
-    rob = problem.robot
-    m, sgn = rob.mirror_index, rob.mirror_sign
-    lo, hi = problem.angle_limit.T
+    m, sgn = robot.mirror_index, robot.mirror_sign
+    lo, hi = np.asarray(angle_limit).T
     mlo = np.where(sgn > 0, lo[m], -hi[m])
     mhi = np.where(sgn > 0, hi[m], -lo[m])
     sym = np.allclose(mlo, lo) and np.allclose(mhi, hi)
-    return int(sym and np.allclose(problem.speed_limit[m], problem.speed_limit))
+    return int(sym and np.allclose(speed_limit[m], speed_limit))
 
 
 def _orientation_error(rot):
@@ -307,7 +387,7 @@ def group_blocks(
       {name: (..., K_g, r) array}.
     """
     t = tighten or {}
-    c = problem.case.constraints
+    c = problem.gait.bounds
     rob = problem.robot
     n = ev.q.shape[-2]
     batch = ev.q.shape[:-2]
@@ -321,15 +401,15 @@ def group_blocks(
         idx = _slice(smp[g])
         return a if isinstance(idx, slice) and idx == slice(0, n) else a[..., idx, :]
 
-    target = np.array(
-        [problem.end if k == n - 1 else problem.start for k in smp["swing_position"]], float
+    target = jnp.asarray(
+        [problem.end if k == n - 1 else problem.start for k in smp["swing_position"]], ev.q.dtype
     ).reshape(-1, 3)
 
     def at(v, k):  # 3-tuple of (..., K) -> (..., len(k), 3)
         return jnp.stack([jnp.broadcast_to(jnp.asarray(x), batch + (n,))[..., k] for x in v], -1)
 
     out = {}
-    out["swing_position"] = at(ev.swing_pos, pose) - jnp.asarray(target, ev.q.dtype).reshape(
+    out["swing_position"] = at(ev.swing_pos, pose) - target.reshape(
         (1,) * len(batch) + target.shape
     )
     out["swing_orientation"] = at(_orientation_error(ev.swing_rot), pose)
@@ -387,7 +467,7 @@ def boundary_errors(problem: Problem, tol: float) -> list[tuple[str, str, float]
     Given angles fix the swing pose and every row at their boundary (the pose and velocity rows
     are left out of the NLP there, `group_samples`); given rates fix the speed rows.
     """
-    if problem.case.periodic:
+    if problem.periodic:
         return []
     n = len(problem.via_t)
     out = []
@@ -453,7 +533,7 @@ def group_samples(problem: Problem, n: int) -> dict:
     every = np.arange(n)
     # The t = 0 rows of the kinematic groups are mirror copies of the t_f rows when the limits are
     # symmetric (q(0) = M q(t_f)); leaving them out keeps the constraint Jacobian full rank.
-    kin_s = every[_first_sample(problem) :]
+    kin_s = every[problem.layout.first_sample :]
     # Under the periodic parameterisation the swing pose at t = 0 is the mirror image of the one at
     # t_f, so its rows would duplicate the t_f rows (the equality Jacobian would have rank 12 of
     # 24); only t_f is constrained. A fixed step constrains the swing pose only at a boundary
@@ -463,7 +543,7 @@ def group_samples(problem: Problem, n: int) -> dict:
     # Not at the ends: there the sole lies flat on its footprint (where f = 0) by the equality
     # constraints, so these rows would be identically active and dependent on them.
     inner = every[1:-1]
-    if problem.case.periodic:
+    if problem.periodic:
         pose = vel = np.array([n - 1])
         out = {g: pose for g in GROUPS if g.startswith("swing_")}
         out.update(joint_angle=kin_s, joint_speed=kin_s, joint_torque=every, self_collision=kin_s)
@@ -473,16 +553,20 @@ def group_samples(problem: Problem, n: int) -> dict:
     # Jacobian; `boundary_errors` checks them once): at a boundary with given angles every row,
     # at one with free angles the swing velocity where its given rates are zero (then it is zero
     # whatever the angles), and the joint speeds at both (the rates are always given).
-    free, qd = problem.free_q, problem.boundary[:, 1]
+    free, moving, rest = problem.free_q, problem.layout.moving, problem.layout.rest
     ends = ((0, 0), (1, n - 1))
     pose = np.array([k for b, k in ends if free[b]], int)
-    vel = np.array([k for b, k in ends if free[b] and qd[b].any()], int)
+    vel = np.array([k for b, k in ends if free[b] and moving[b]], int)
     given = [k for b, k in ends if not free[b]]
     state = np.setdiff1d(every, given)  # rows of the state at a sample
+    # At rest (qd = qdd = 0) the contact wrench is the weight whatever the angles: F = m g
+    # vertical, no shear, no torsion, so the friction rows there are constants (m g mu below
+    # their bound) that no decision variable changes.
+    still = np.setdiff1d(state, [k for b, k in ends if free[b] and rest[b]])
     out = {g: pose for g in ("swing_position", "swing_orientation")}
     out.update(swing_velocity=vel, swing_angular_velocity=vel)
     out.update(joint_angle=state, joint_speed=every[1:-1], joint_torque=state, self_collision=state)
-    out.update(floor=inner, friction=state, zmp=state)
+    out.update(floor=inner, friction=still, zmp=state)
     return out
 
 
@@ -495,12 +579,16 @@ def row_samples(problem: Problem, n: int | None = None) -> dict:
     return {g: np.repeat(smp[g], blocks[g].shape[-1]) for g in blocks}
 
 
-def _trapezoid(t: np.ndarray) -> np.ndarray:
-    w = np.zeros_like(t)
-    dt = np.diff(t)
-    w[:-1] += dt / 2
-    w[1:] += dt / 2
-    return w
+def _trapezoid(t):
+    """Trapezoid weights (K,) of the sample times t (K,) (numpy or traced)."""
+    if isinstance(t, np.ndarray):
+        w = np.zeros_like(t)
+        dt = np.diff(t)
+        w[:-1] += dt / 2
+        w[1:] += dt / 2
+        return w
+    dt = jnp.diff(t) / 2
+    return jnp.zeros_like(t).at[:-1].add(dt).at[1:].add(dt)
 
 
 def energy(ev: StepEval, t: np.ndarray, smoothing: float = 0.0):
@@ -701,12 +789,49 @@ class NLPLin(NamedTuple):
     jac: jax.Array
 
 
-@functools.cache
 def _model_layout(problem: Problem):
     """Static index maps of `nlp_model` (numpy): the padded (K, R) row layout, the map from x
-    to the via-point states, and the local B-spline structure of that map."""
+    to the via-point states, and the local B-spline structure of that map, for a step of
+    t_f = Np - 3 s (unit time scale: `spline.unit_basis`); `nlp_model` scales them by the
+    gait's own. They depend on the robot and the layout only, not on the gait's numbers."""
+    return _layout_of(problem.robot, problem.layout)
+
+
+@functools.cache
+def _layout_of(robot: Robot, layout: Layout):
     with jax.ensure_compile_time_eval():  # numbers, even when first asked for inside a jit
-        return _layout(problem)
+        return _layout(_unit_problem(robot, layout))
+
+
+def _unit_problem(robot: Robot, layout: Layout) -> Problem:
+    """A stand-in with the layout's shapes, t_f = Np - 3 s (unit time scale) and neutral
+    numbers: what the static layout is computed from."""
+    npc = layout.n_ctrl
+    via_s, dense_s = np.linspace(0, 1, layout.n_via), np.linspace(0, 1, layout.n_dense)
+    boundary = None
+    if not layout.periodic:
+        boundary = np.zeros((2, 3, 12))
+        for b, free in enumerate(layout.free_q):
+            boundary[b, 0] = np.nan if free else 0.0
+            boundary[b, 1] = float(layout.moving[b])
+            boundary[b, 2] = float(not layout.rest[b])
+    one, z3 = np.float64(1.0), np.zeros(3)
+    gait = Gait(
+        step_time=np.float64(npc - 3),
+        width=one,
+        start=z3,
+        end=z3,
+        angle_limit=robot.angle_limit,
+        speed_limit=robot.speed_limit,
+        torque_limit=robot.torque_limit,
+        via_t=via_s * (npc - 3),
+        via_basis=spline.unit_basis(npc, via_s),
+        dense_t=dense_s * (npc - 3),
+        dense_basis=spline.unit_basis(npc, dense_s),
+        bounds=Bounds(*([one] * len(Bounds._fields))),
+        boundary=boundary,
+    )
+    return Problem(robot, layout, gait)
 
 
 def _layout(problem: Problem):
@@ -739,7 +864,7 @@ def _layout(problem: Problem):
     cols = [np.concatenate([np.asarray(a) for a in linear_states(e)], -1) for e in eye]
     state_map = np.stack(cols, -1)  # (K, 36, n)
     # local structure: via point k touches control points seg_k .. seg_k + 3 of every joint
-    seg, _ = spline._segment(npc, problem.via_t, problem.case.step_time)
+    seg, _ = spline.unit_segment(npc, np.linspace(0.0, 1.0, n_via))
     local = np.stack([problem.via_basis[:, seg + i, np.arange(n_via)] for i in range(4)], -1)
     n_seg = npc - 3
     onehot = (seg[None, :] == np.arange(n_seg)[:, None]).astype(float)  # (segments, K)
@@ -770,6 +895,12 @@ def nlp_model(problem: Problem):
     lay = _model_layout(problem)
     n_via, n_rows, npc = len(problem.via_t), lay["n_rows"], problem.n_ctrl
     weights = _trapezoid(problem.via_t) / COST_SCALE
+    # the gait's time scale (1, h, h^2) on the unit layout's q, qd, qdd components
+    scale = spline.time_scale(npc, problem.gait.step_time)
+
+    def state_map(dtype):  # (K, 36, n): x -> via-point states
+        s36 = jnp.repeat(jnp.asarray(scale, dtype), 12)
+        return jnp.asarray(lay["state_map"], dtype) * s36[None, :, None]
 
     def pad(w_cost, w_eq, w_in):  # flat weights -> (K, R)
         flat = jnp.concatenate([w_eq, w_in, jnp.zeros((1,), w_eq.dtype)])
@@ -799,19 +930,19 @@ def nlp_model(problem: Problem):
         return surrogate_cost(problem, power), d1, d2
 
     def jvp(lin, s):
-        ds = jnp.asarray(lay["state_map"], s.dtype) @ s  # (K, 36)
+        ds = state_map(s.dtype) @ s  # (K, 36)
         rows = jnp.einsum("krd,kd->kr", lin.jac, ds)
         flat = rows.reshape(-1)
         return rows[:, -12:], flat[lay["eq_pos"]], flat[lay["in_pos"]]
 
     def vjp(lin, w_cost, w_eq, w_in):
         gs = jnp.einsum("krd,kr->kd", lin.jac, pad(w_cost, w_eq, w_in))
-        return jnp.einsum("kdn,kd->n", jnp.asarray(lay["state_map"], gs.dtype), gs)
+        return jnp.einsum("kdn,kd->n", state_map(gs.dtype), gs)
 
     def gram(lin, d_cost, d_eq, d_in):
         d = pad(d_cost, d_eq, d_in)
         hs = jnp.einsum("kra,kr,krb->kab", lin.jac, d, lin.jac)  # (K, 36, 36)
-        bl = jnp.asarray(lay["local"], hs.dtype)  # (K, 3, 4)
+        bl = jnp.asarray(lay["local"], hs.dtype) * jnp.asarray(scale, hs.dtype)[None, :, None]
         # the local 48 x 48 block of every via point, L^T hs L with L = kron(bl_k, I_12); as
         # broadcast products (contractions over 3 are too small for matrix multiplication)
         h5 = hs.reshape(n_via, 3, 12, 3, 12)

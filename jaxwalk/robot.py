@@ -39,7 +39,8 @@ class Point:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Robot:
-    """A loaded biped. Hashable by identity, so it can be a static argument of jit.
+    """A loaded biped. Hashable by identity, so it can be a static argument of jit (and
+    `load_robot` gives the same one for an unchanged spec, so programs are shared).
 
     Leg arrays are in `leg_joints` order: left leg hip to foot, then right leg hip to foot.
 
@@ -217,13 +218,39 @@ def _without_contacts(model: mujoco.MjModel) -> mujoco.MjModel:
     return m
 
 
+_LOADED: dict = {}  # resolved spec path -> (spec stat, MJCF stat, Robot)
+
+
+def _stat(path: Path):
+    st = path.stat()
+    return st.st_mtime_ns, st.st_size
+
+
 def load_robot(name_or_path="biped12") -> Robot:
     """Load a robot by name (a folder under assets/) or by the path of its robot.toml.
+
+    A process loads each spec once: while its robot.toml and MJCF are unchanged on disk the
+    same Robot comes back, so that the compiled programs keyed on it (every jit that takes the
+    robot or a Problem) serve every case that names it.
 
     Raises:
       RobotError: one clear message naming the file and the item that is wrong.
     """
     file = _resolve(name_or_path)
+    hit = _LOADED.get(file.resolve()) if file.exists() else None
+    if hit is not None:
+        spec_stat, mjcf_stat, robot = hit
+        if robot.mjcf_path.exists() and (_stat(file), _stat(robot.mjcf_path)) == (
+            spec_stat,
+            mjcf_stat,
+        ):
+            return robot
+    robot = _load(file, name_or_path)
+    _LOADED[file.resolve()] = (_stat(file), _stat(robot.mjcf_path), robot)
+    return robot
+
+
+def _load(file: Path, name_or_path) -> Robot:
     spec, mjcf, model = _read_spec(file, name_or_path)
     root = int(model.jnt_bodyid[0])
     names, jids, flip, speed = _leg_joints(spec, file, mjcf, model)

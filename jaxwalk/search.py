@@ -127,22 +127,33 @@ def _memory_available() -> int | None:
     return None
 
 
-@functools.partial(jax.jit, static_argnames=("problem", "n", "strategy", "dtype"))
 def initial_guesses(problem, key, n, strategy, dtype):
-    return guess.initial_guesses(problem, key, n, strategy, jnp.dtype(dtype))
+    """(n, 12, Np) initial control points and the IK count; the pelvis boxes come from the
+    host (`guess.guess_inputs`), the rest is one program per robot and layout."""
+    return _initial_guesses(problem, guess.guess_inputs(problem), key, n, strategy, dtype)
 
 
-@functools.partial(jax.jit, static_argnames=("problem", "settings"))
+@functools.partial(jax.jit, static_argnames=("n", "strategy", "dtype"))
+def _initial_guesses(problem, inputs, key, n, strategy, dtype):
+    return guess.initial_guesses(problem, key, n, strategy, jnp.dtype(dtype), inputs)
+
+
+# The compiled search takes the Problem as a traced pytree: its gait numbers (stride, width,
+# step time, limits, spline bases) are arguments, so one program serves every case of a sweep
+# with the same robot and layout (`problem.Layout`), and the persistent cache serves the next run.
+
+
+@functools.partial(jax.jit, static_argnames=("settings",))
 def start_all(problem, x0, settings):
     """The solver state of every start before its first step (the one vmap of the search)."""
-    model = P.nlp_model(problem)
+    model = P.nlp_model(problem.astype(x0.dtype))
     return jax.vmap(lambda x: S.init(model, x, settings))(x0)
 
 
-@functools.partial(jax.jit, static_argnames=("problem", "settings"))
+@functools.partial(jax.jit, static_argnames=("settings",))
 def resume_all(problem, state, until, settings):
     """Run every lane until it is done or has used until[i] linearisations (until: (B,))."""
-    model = P.nlp_model(problem)
+    model = P.nlp_model(problem.astype(state.x.dtype))
     return jax.vmap(lambda st, u: S.resume(model, st, u, settings))(state, until)
 
 
@@ -156,8 +167,9 @@ def refill(state, fresh, take):
     return jax.tree.map(pick, state, fresh)
 
 
-@functools.partial(jax.jit, static_argnames=("problem",))
+@jax.jit
 def exact_costs(problem, x):
+    problem = problem.astype(jnp.float64)
     return P.exact_cost(problem, problem.ctrl(x.astype(jnp.float64)))
 
 
@@ -191,9 +203,10 @@ class Progress:
         self.stream.flush()
 
 
-@functools.partial(jax.jit, static_argnames=("problem",))
+@jax.jit
 def assess(problem, ctrl):
     """Exact cost (dense grid) and per-group violations (via points and dense grid), float64."""
+    problem = problem.astype(ctrl.dtype)
     return (
         P.exact_cost(problem, ctrl),
         P.violations(problem, ctrl),
@@ -517,8 +530,9 @@ def run_case(
 ) -> dict:
     """One case: search, assess, re-check with MuJoCo C, write the case folder.
 
-    ``problem``: the case's `prepare`d problem, to reuse the programs compiled for it (jit keys
-    on the problem's identity); prepared here when not given."""
+    ``problem``: the case's `prepare`d problem; prepared here when not given. The compiled
+    programs are keyed on its robot and layout, not on the case: every case of a sweep with the
+    same robot, Np, via points, cost samples, dtype and starts runs the same programs."""
     t_start = time.perf_counter()
     problem = problem or prepare(case, config_path)
     robot = problem.robot

@@ -16,30 +16,51 @@ import numpy as np
 
 
 def _segment(n_ctrl: int, t, step_time: float):
+    return unit_segment(n_ctrl, np.asarray(t, dtype=float) / step_time)
+
+
+def unit_segment(n_ctrl: int, s):
+    """Segment index j and local u of the normalised times s = t / t_f in [0, 1]."""
     if n_ctrl < 4:
         raise ValueError(f"a cubic B-spline needs at least 4 control points, got {n_ctrl}")
-    s = np.clip(np.asarray(t, dtype=float) / step_time, 0.0, 1.0) * (n_ctrl - 3)
+    s = np.clip(np.asarray(s, dtype=float), 0.0, 1.0) * (n_ctrl - 3)
     j = np.minimum(np.floor(s), n_ctrl - 4).astype(int)
     return j, s - j
+
+
+def time_scale(n_ctrl: int, step_time):
+    """(1, h, h^2), h = (Np - 3) / t_f: what `unit_basis`' rows are multiplied by to give the
+    basis of a step of duration t_f (numpy for a number, jax for a traced t_f)."""
+    h = (n_ctrl - 3) / step_time
+    xp = np if isinstance(h, (float, np.floating, np.ndarray)) else jnp
+    return xp.stack([xp.ones_like(h), h, h * h])
+
+
+def unit_basis(n_ctrl: int, s) -> np.ndarray:
+    """Basis matrices (3, Np, K) at normalised times s = t / t_f (K,), with the derivatives
+    taken per segment length (the basis of a step of t_f = Np - 3 s): times `time_scale` row by
+    row, the basis of any t_f. The via points and the cost samples of every case are uniform in
+    s, so this part is the same for every gait; only the time scale differs."""
+    s = np.atleast_1d(np.asarray(s, dtype=float))
+    j, u = unit_segment(n_ctrl, s)
+    w0 = (
+        np.stack([(1 - u) ** 3, 3 * u**3 - 6 * u**2 + 4, -3 * u**3 + 3 * u**2 + 3 * u + 1, u**3])
+        / 6
+    )
+    w1 = np.stack([-((1 - u) ** 2), 3 * u**2 - 4 * u, -3 * u**2 + 2 * u + 1, u**2]) / 2
+    w2 = np.stack([1 - u, 3 * u - 2, 1 - 3 * u, u])
+    out = np.zeros((3, n_ctrl, len(s)))
+    cols = np.arange(len(s))
+    for i in range(4):
+        for d, w in enumerate((w0, w1, w2)):
+            np.add.at(out[d], (j + i, cols), w[i])
+    return out
 
 
 def basis(n_ctrl: int, t, step_time: float) -> np.ndarray:
     """Basis matrices (3, Np, K): q(t_k) = sum_n B_n * basis[0, n, k]; [1], [2] for d/dt, d2/dt2."""
     t = np.atleast_1d(np.asarray(t, dtype=float))
-    j, u = _segment(n_ctrl, t, step_time)
-    h = (n_ctrl - 3) / step_time
-    w0 = (
-        np.stack([(1 - u) ** 3, 3 * u**3 - 6 * u**2 + 4, -3 * u**3 + 3 * u**2 + 3 * u + 1, u**3])
-        / 6
-    )
-    w1 = np.stack([-((1 - u) ** 2), 3 * u**2 - 4 * u, -3 * u**2 + 2 * u + 1, u**2]) / 2 * h
-    w2 = np.stack([1 - u, 3 * u - 2, 1 - 3 * u, u]) * h**2
-    out = np.zeros((3, n_ctrl, len(t)))
-    cols = np.arange(len(t))
-    for i in range(4):
-        for d, w in enumerate((w0, w1, w2)):
-            np.add.at(out[d], (j + i, cols), w[i])
-    return out
+    return unit_basis(n_ctrl, t / step_time) * time_scale(n_ctrl, float(step_time))[:, None, None]
 
 
 def evaluate(ctrl, basis_matrices):
@@ -61,23 +82,28 @@ def evaluate_at(ctrl, t, step_time: float):
     return evaluate(ctrl, basis(jnp.shape(ctrl)[-1], t, step_time))
 
 
-def boundary_matrix(n_ctrl: int, step_time: float) -> np.ndarray:
+_UNIT_BOUNDARY = np.array([[1 / 6, 4 / 6, 1 / 6], [-1 / 2, 0.0, 1 / 2], [1.0, -2.0, 1.0]])
+
+
+def boundary_matrix(n_ctrl: int, step_time) -> np.ndarray:
     """(3, 3) M with (q, qd, qdd) = M @ (three control points) at either boundary.
 
-    At t = 0 the three are B_0..B_2, at t = t_f the last three; the map is the same.
+    At t = 0 the three are B_0..B_2, at t = t_f the last three; the map is the same. Row d is
+    the unit map's row times h^d (`time_scale`), so t_f may be traced.
     """
-    h = (n_ctrl - 3) / step_time
-    return np.array([[1 / 6, 4 / 6, 1 / 6], [-h / 2, 0.0, h / 2], [h**2, -2 * h**2, h**2]])
+    return _UNIT_BOUNDARY * time_scale(n_ctrl, step_time)[:, None]
 
 
-def boundary_ctrl(q, qd, qdd, n_ctrl: int, step_time: float):
+def boundary_ctrl(q, qd, qdd, n_ctrl: int, step_time):
     """Three control points (..., 3) that give the boundary state (q, qd, qdd) (each (...,))."""
-    minv = jnp.asarray(np.linalg.inv(boundary_matrix(n_ctrl, step_time)))
     state = jnp.stack(jnp.broadcast_arrays(q, qd, qdd), axis=-1)
-    return jnp.einsum("ij,...j->...i", minv.astype(state.dtype), state)
+    scale = jnp.asarray(time_scale(n_ctrl, step_time), state.dtype)
+    # M^-1 = M_unit^-1 diag(1, 1/h, 1/h^2): its first column, (1, 1, 1), does not depend on t_f
+    minv = jnp.asarray(np.linalg.inv(_UNIT_BOUNDARY), state.dtype)
+    return jnp.einsum("ij,...j->...i", minv, state / scale.reshape((1,) * (state.ndim - 1) + (3,)))
 
 
-def boundary_state(ctrl3, n_ctrl: int, step_time: float):
+def boundary_state(ctrl3, n_ctrl: int, step_time):
     """(q, qd, qdd) (each (...,)) from three boundary control points (..., 3)."""
     m = jnp.asarray(boundary_matrix(n_ctrl, step_time), dtype=jnp.asarray(ctrl3).dtype)
     s = jnp.einsum("ij,...j->...i", m, ctrl3)

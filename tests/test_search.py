@@ -141,6 +141,58 @@ def test_a_pool_of_lanes_solves_every_start(small_problem, small_run):
     assert np.all(n_evals <= settings.max_evals)
 
 
+def test_every_gait_of_a_layout_runs_the_programs_compiled_for_another(small_problem, small_run):
+    """The gait's numbers are arguments of the compiled search, not constants: another stride,
+    width, step time, floor clearance and speed limit, with SMALL's sizes, compile nothing (the
+    guesses, the solve, the assessment and the certificate) and give that gait's own numbers:
+    its exact cost, violations and certificate recomputed by programs compiled for it alone
+    (its numbers baked in as constants) agree to rounding."""
+    from jaxwalk import certify
+
+    other = dataclasses.replace(
+        SMALL,
+        name="other",
+        stride=0.2,
+        width=0.21,
+        step_time=0.7,
+        constraints=dataclasses.replace(SMALL.constraints, floor_clearance=0.04, speed_scale=0.9),
+    )
+    prob = search.prepare(other)
+    assert prob.layout == small_problem.layout and prob.robot is small_problem.robot
+    programs = [
+        search._initial_guesses,
+        search.start_all,
+        search.resume_all,
+        search.refill,
+        search.assess,
+        certify._certify_batch,
+    ]
+    before = [f._cache_size() for f in programs]
+    r = search.global_search(
+        prob, n_starts=4, seed=3, strategy="arc", log=lambda s: None, progress=False
+    )
+    assert [f._cache_size() for f in programs] == before
+    assert r.compile_s < 5.0  # the solve's program was there: only its dispatch
+
+    # the same points judged by programs that bake this gait's numbers in
+    ctrl = jnp.asarray(r.ctrl)
+    cost = search.jax.jit(lambda c: search.P.exact_cost(prob, c))(ctrl)
+    np.testing.assert_allclose(np.asarray(cost), r.cost, rtol=1e-9)
+    viol = search.jax.jit(lambda c: search.P.violations(prob, c))(ctrl)
+    for g, v in viol.items():
+        np.testing.assert_allclose(np.asarray(v), r.violation[g], rtol=1e-9, atol=1e-12)
+    x = prob.x_of(ctrl)
+    sol = r.solver
+    baked = search.jax.jit(search.jax.vmap(lambda *a: certify.kkt(prob, *a)))(
+        x, jnp.asarray(sol.lam_eq, jnp.float64), jnp.asarray(sol.lam_in, jnp.float64)
+    )
+    traced = certify.certify(prob, x, sol.lam_eq, sol.lam_in)
+    np.testing.assert_allclose(traced.stationarity, np.asarray(baked.stationarity), rtol=1e-7)
+    np.testing.assert_allclose(traced.max_violation, np.asarray(baked.max_violation), atol=1e-12)
+    # and they are this gait's: the swing sole ends on its own footprint
+    assert np.all(r.violation["swing_position"][r.converged] <= 1e-3)
+
+
 def test_start_i_is_the_same_in_any_batch(biped):
     """Start i's random pelvis poses come from the seed and i alone: the first K starts of a
     large search are the starts of a K-start search."""
