@@ -293,13 +293,14 @@ def _jaxwalk_starts(problem, x0, folder: Path) -> None:
 
     settings = search.settings_of(problem.case)
     x = jnp.asarray(x0, jnp.float64)
-    state = search.start_all(problem, x, settings)
+    lanes = search.lanes_of([problem], np.zeros(len(x0), int))
+    state = search.start_all(lanes, x, settings)
     until = jnp.full((len(x0),), settings.max_evals, jnp.int32)
     t = time.perf_counter()
-    compiled = search.resume_all.lower(problem, state, until, settings).compile()
+    compiled = search.resume_all.lower(lanes, state, until, settings).compile()
     compile_s = time.perf_counter() - t
     t, c = time.perf_counter(), time.process_time()
-    state = jax.block_until_ready(compiled(state, until))
+    state = jax.block_until_ready(compiled(lanes, state, until))
     wall, cpu = time.perf_counter() - t, time.process_time() - c
     r = search.S.result(state)
     for i in range(len(x0)):
@@ -680,7 +681,8 @@ def bench_trip(config: str = "sweeps/paper.toml", lanes: int = 64, repeats: int 
     x0 = problem.x_of(ctrl)
     settings = search.settings_of(case)
     model = P.nlp_model(problem)
-    st = jax.block_until_ready(search.start_all(problem, x0, settings))
+    lanes_p = search.lanes_of([problem], np.zeros(lanes, int))
+    st = jax.block_until_ready(search.start_all(lanes_p, x0, settings))
     lin = st.lin
     _, _, d2 = jax.vmap(model.phi)(lin.power)
     d_eq = jnp.ones_like(lin.c_eq)

@@ -95,16 +95,19 @@ class GuessInputs(NamedTuple):
 
 
 def guess_inputs(problem: Problem) -> GuessInputs:
-    """`GuessInputs` of a problem with concrete numbers (not inside a trace of its gait)."""
-    box = np.zeros((2, 2, 6))
-    if problem.periodic:
-        box[0] = box[1] = _pelvis_box(problem, float(problem.start[0]))
-    else:
-        for b in (0, 1):
-            if problem.free_q[b]:
-                target = problem.start if b == 0 else problem.end
-                box[b] = _pelvis_box(problem, float(target[0]), at_rest=problem.layout.rest[b])
-    return GuessInputs(np.asarray(_initial_q(problem, jnp.float64)), box)
+    """`GuessInputs` of a problem with concrete numbers (not inside a trace of its gait; it
+    may be inside a trace of something else: they are numbers even there)."""
+    with jax.ensure_compile_time_eval():
+        box = np.zeros((2, 2, 6))
+        if problem.periodic:
+            box[0] = box[1] = _pelvis_box(problem, float(problem.start[0]))
+        else:
+            for b in (0, 1):
+                if problem.free_q[b]:
+                    target = problem.start if b == 0 else problem.end
+                    rest = problem.layout.rest[b]
+                    box[b] = _pelvis_box(problem, float(target[0]), at_rest=rest)
+        return GuessInputs(np.asarray(_initial_q(problem, jnp.float64)), box)
 
 
 def random_pelvis(problem: Problem, key, n, tries=POSE_TRIES, inputs: GuessInputs | None = None):

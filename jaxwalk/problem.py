@@ -895,12 +895,12 @@ def nlp_model(problem: Problem):
     lay = _model_layout(problem)
     n_via, n_rows, npc = len(problem.via_t), lay["n_rows"], problem.n_ctrl
     weights = _trapezoid(problem.via_t) / COST_SCALE
-    # the gait's time scale (1, h, h^2) on the unit layout's q, qd, qdd components
+    # the gait's time scale (1, h, h^2) on the unit layout's q, qd, qdd components: the map
+    # x -> via-point states is diag(s36) times the unit map (applied to vectors, never formed)
     scale = spline.time_scale(npc, problem.gait.step_time)
 
-    def state_map(dtype):  # (K, 36, n): x -> via-point states
-        s36 = jnp.repeat(jnp.asarray(scale, dtype), 12)
-        return jnp.asarray(lay["state_map"], dtype) * s36[None, :, None]
+    def s36(dtype):
+        return jnp.repeat(jnp.asarray(scale, dtype), 12)[None, :]  # (1, 36)
 
     def pad(w_cost, w_eq, w_in):  # flat weights -> (K, R)
         flat = jnp.concatenate([w_eq, w_in, jnp.zeros((1,), w_eq.dtype)])
@@ -930,14 +930,14 @@ def nlp_model(problem: Problem):
         return surrogate_cost(problem, power), d1, d2
 
     def jvp(lin, s):
-        ds = state_map(s.dtype) @ s  # (K, 36)
+        ds = (jnp.asarray(lay["state_map"], s.dtype) @ s) * s36(s.dtype)  # (K, 36)
         rows = jnp.einsum("krd,kd->kr", lin.jac, ds)
         flat = rows.reshape(-1)
         return rows[:, -12:], flat[lay["eq_pos"]], flat[lay["in_pos"]]
 
     def vjp(lin, w_cost, w_eq, w_in):
         gs = jnp.einsum("krd,kr->kd", lin.jac, pad(w_cost, w_eq, w_in))
-        return jnp.einsum("kdn,kd->n", state_map(gs.dtype), gs)
+        return jnp.einsum("kdn,kd->n", jnp.asarray(lay["state_map"], gs.dtype), gs * s36(gs.dtype))
 
     def gram(lin, d_cost, d_eq, d_in):
         d = pad(d_cost, d_eq, d_in)

@@ -1,8 +1,10 @@
 """The global search (section IV-C) and the sweep command: many starts, one jitted vmapped solve.
 
-run_sweep -> run_case -> global_search (jit: guesses -> vmap(al_minimize)) -> assess (float64:
-exact cost, violations in own units, convergence) -> files of results.md, written atomically
-with run.json last, so a case with run.json is complete and a rerun skips it.
+run_sweep -> run_pool over a CaseJob per case (jit: guesses -> vmap(al_minimize) over lanes that
+each hold one start of one case) -> judge (float64: exact cost, violations in own units,
+convergence) -> files of results.md, written atomically with run.json last, so a case with
+run.json is complete and a rerun skips it. The cases of a sweep with one robot and layout share
+one compiled program and one pool of lanes. run_case and global_search are the one-case forms.
 """
 
 from __future__ import annotations
@@ -143,18 +145,33 @@ def _initial_guesses(problem, inputs, key, n, strategy, dtype):
 # with the same robot and layout (`problem.Layout`), and the persistent cache serves the next run.
 
 
-@functools.partial(jax.jit, static_argnames=("settings",))
-def start_all(problem, x0, settings):
-    """The solver state of every start before its first step (the one vmap of the search)."""
-    model = P.nlp_model(problem.astype(x0.dtype))
-    return jax.vmap(lambda x: S.init(model, x, settings))(x0)
+def lanes_of(problems, index) -> P.Problem:
+    """The per-lane problem (every gait leaf with a leading lane axis) of lanes whose case is
+    problems[index[i]]; all of one robot and layout. numpy, on the host."""
+    gaits = [problems[i].gait for i in index]
+    gait = jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *gaits)
+    return P.Problem(problems[0].robot, problems[0].layout, gait)
 
 
 @functools.partial(jax.jit, static_argnames=("settings",))
-def resume_all(problem, state, until, settings):
+def start_all(lanes, x0, settings):
+    """The solver state of every lane before its first step (the one vmap of the search):
+    lanes is the per-lane problem (`lanes_of`), x0 (B, n) the lanes' starts."""
+    return jax.vmap(lambda p, x: S.init(_model(p, x.dtype), x, settings))(lanes, x0)
+
+
+@functools.partial(jax.jit, static_argnames=("settings",))
+def resume_all(lanes, state, until, settings):
     """Run every lane until it is done or has used until[i] linearisations (until: (B,))."""
-    model = P.nlp_model(problem.astype(state.x.dtype))
-    return jax.vmap(lambda st, u: S.resume(model, st, u, settings))(state, until)
+
+    def one(p, st, u):
+        return S.resume(_model(p, st.x.dtype), st, u, settings)
+
+    return jax.vmap(one)(lanes, state, until)
+
+
+def _model(problem, dtype):
+    return P.nlp_model(problem.astype(dtype))
 
 
 @jax.jit
@@ -231,75 +248,161 @@ class SearchResult(NamedTuple):
     solve_s: float
 
 
+class _Given:
+    """A pool job of given starts (`solve_pool`): its result is kept."""
+
+    def __init__(self, problem, x0):
+        self.problem, self.x0, self.n = problem, x0, int(x0.shape[0])
+        self.result = None
+
+    def ready(self):
+        return True
+
+    def begin(self):
+        return self.x0
+
+    def finish(self, result, compile_s, solve_s):
+        self.result = (result, compile_s, solve_s)
+
+
 def solve_pool(problem, x0, settings, *, pool=POOL, log=print, progress=True):
-    """Solve every start of x0 (N, n) with `pool` lanes of one compiled, vmapped solve.
+    """Solve every start of x0 (N, n) of one problem in a pool of `pool` lanes (`run_pool`).
 
-    A batch runs until its slowest lane is done, and the walking starts need 160 to 1000
-    linearisations (median 550): rather than carry finished starts to the end, every CHUNK_EVALS
+    Returns (S.Result with a leading axis N, compile seconds, solve seconds)."""
+    job = _Given(problem, x0)
+    run_pool([job], settings, pool=pool, log=log, progress=progress)
+    return job.result
+
+
+def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True) -> float:
+    """Solve the starts of every job in `pool` lanes of one compiled, vmapped solve.
+
+    A lane holds one (job, start) pair and its job's gait (the lanes' problem has a lane axis:
+    `lanes_of`), so the lanes of one program can solve several cases at once. A batch would run
+    until its slowest lane is done, and the walking starts need 160 to 1000 linearisations
+    (median 550): rather than carry finished starts to the end, every CHUNK_EVALS
     linearisations the lanes whose start is done (certified, failed or out of budget) take the
-    next unstarted start. Shapes never change (one compile), and a start never sees another
-    (each lane is elementwise; its rounding may differ with its lane, not its arithmetic).
+    next unstarted start, of the same job or of the next. Shapes never change (one compile),
+    and a start never sees another (each lane is elementwise; its rounding may differ with its
+    lane, not its arithmetic).
 
-    Returns (S.Result with a leading axis N, compile seconds, solve seconds).
+    jobs: all of one robot and layout, each with ``problem``, ``n`` (its starts), ``ready()``
+    (may its starts be admitted now: a case whose warm starts wait for a finished case),
+    ``begin()`` -> x0 (n, n_free), called when its first start is admitted, and
+    ``finish(S.Result, compile_s, solve_s)``, called as soon as its last start is done (its
+    files are written there, while the other jobs wait). A job that is not ready is admitted
+    anyway once every job before it has finished. Returns the compile seconds.
     """
-    n = int(x0.shape[0])
-    b = min(pool, n)
-    owner = np.arange(b)  # the start in each lane, -1 when idle
-    nxt = b  # the next unstarted start
+    problems = [j.problem for j in jobs]
+    total = sum(j.n for j in jobs)
+    b = min(pool, total)
+    x0s: list = [None] * len(jobs)
+    out: list = [None] * len(jobs)
+    recorded = [np.zeros(j.n, bool) for j in jobs]
+    finished = [False] * len(jobs)
+    began = [0.0] * len(jobs)
+    lane_job = np.full(b, -1)  # the job and the start in each lane, -1 when idle
+    lane_start = np.full(b, -1)
+    queue = [0, 0]  # the next (job, start) to admit
+
+    def admit(free):
+        picks = []
+        for lane in free:
+            while queue[0] < len(jobs) and queue[1] >= jobs[queue[0]].n:
+                queue[0], queue[1] = queue[0] + 1, 0
+            j = queue[0]
+            if j == len(jobs):
+                break
+            if x0s[j] is None:
+                if not (jobs[j].ready() or all(finished[:j])):
+                    break
+                x0s[j] = np.asarray(jobs[j].begin())
+                began[j] = time.perf_counter()
+            picks.append((lane, j, queue[1]))
+            queue[1] += 1
+        return picks
+
+    def fresh(picks):  # per-lane problems and starts for every lane, the picks' rows set
+        job = np.zeros(b, int)
+        x0 = np.zeros((b, problems[0].n_free), x0s[picks[0][1]].dtype)
+        for lane, j, i in picks:
+            job[lane], x0[lane] = j, x0s[j][i]
+            lane_job[lane], lane_start[lane] = j, i
+        return lanes_of(problems, job), x0
+
     t1 = time.perf_counter()
-    state = start_all(problem, x0[:b], settings)
+    lanes, x0 = fresh(admit(range(b)))
+    lanes = jax.device_put(lanes)
+    state = start_all(lanes, x0, settings)
     # A call that runs no step compiles the solve (and fills jit's cache, which .lower().compile()
-    # does not, so that later calls with the same problem and settings reuse the program).
+    # does not, so that later calls with the same layout and settings reuse the program).
     zero = jnp.zeros((b,), jnp.int32)
-    jax.block_until_ready(resume_all(problem, state, zero, settings))
-    jax.block_until_ready(refill(state, state, zero > 0))
+    jax.block_until_ready(resume_all(lanes, state, zero, settings))
+    jax.block_until_ready(refill((state, lanes), (state, lanes), zero > 0))
     compile_s = time.perf_counter() - t1
     log(f"  compiled the batched solve in {compile_s:.1f} s; solving...")
-    t2 = time.perf_counter()
-    bar = Progress(n, settings.max_evals) if progress else None
-    out = None
-    recorded = np.zeros(n, bool)
-    while True:
-        until = jnp.asarray(np.asarray(state.n_evals) + CHUNK_EVALS, jnp.int32)
-        state = jax.block_until_ready(resume_all(problem, state, until, settings))
-        if out is None:
-            out = {
-                k: np.zeros((n,) + v.shape[1:], v.dtype)
-                for k, v in S.result(state)._asdict().items()
-            }
-        done = np.asarray(state.done) & (owner >= 0)
+    began = [max(t, t1 + compile_s) for t in began]  # a job's solve time leaves the compile out
+    offsets = np.cumsum([0] + [j.n for j in jobs])
+    bar = Progress(total, settings.max_evals) if progress else None
+    paid = False  # the first job to finish carries the compile time
+    while not all(finished):
+        active = lane_job >= 0
+        n_evals = np.asarray(state.n_evals)
+        until = jnp.asarray(np.where(active, n_evals + CHUNK_EVALS, n_evals), jnp.int32)
+        state = jax.block_until_ready(resume_all(lanes, state, until, settings))
+        done = np.asarray(state.done) & active
         if done.any():  # copy results off the device only when a lane has finished
-            for k, v in S.result(state)._asdict().items():
-                out[k][owner[done]] = np.asarray(v)[done]
-            recorded[owner[done]] = True
-        free = np.flatnonzero(done)
-        new = np.arange(nxt, min(nxt + len(free), n))
-        owner[free] = -1
-        if len(new):
-            lanes_new = free[: len(new)]
-            owner[lanes_new] = new
-            nxt += len(new)
-            src = np.zeros(b, int)
-            src[lanes_new] = new
+            res = {k: np.asarray(v) for k, v in S.result(state)._asdict().items()}
+            for lane in np.flatnonzero(done):
+                j, i = lane_job[lane], lane_start[lane]
+                if out[j] is None:
+                    out[j] = {
+                        k: np.zeros((jobs[j].n,) + v.shape[1:], v.dtype) for k, v in res.items()
+                    }
+                for k, v in res.items():
+                    out[j][k][i] = v[lane]
+                recorded[j][i] = True
+                lane_job[lane] = lane_start[lane] = -1
+        for j in range(len(jobs)):
+            if not finished[j] and recorded[j].all():
+                finished[j] = True
+                result = S.Result(**{k: jnp.asarray(v) for k, v in out[j].items()})
+                jobs[j].finish(result, 0.0 if paid else compile_s, time.perf_counter() - began[j])
+                paid = True
+        picks = admit(np.flatnonzero(lane_job < 0))
+        if picks:
             take = np.zeros(b, bool)
-            take[lanes_new] = True
-            fresh = start_all(problem, x0[src], settings)
-            state = refill(state, fresh, jnp.asarray(take))
+            take[[lane for lane, _, _ in picks]] = True
+            new_lanes, x0 = fresh(picks)
+            new = start_all(new_lanes, x0, settings)
+            state, lanes = refill((state, lanes), (new, new_lanes), jnp.asarray(take))
         if bar is not None:
-            evals = np.where(recorded, out["n_evals"], 0)
-            running = owner >= 0
-            evals[owner[running]] = np.asarray(state.n_evals)[running]
-            bar.update(
-                evals,
-                recorded,
-                recorded & out["converged"],
-                recorded & out["failed"],
-                final=bool(recorded.all()),
+            flat_done = np.concatenate(recorded)
+            evals = np.concatenate(
+                [
+                    np.where(recorded[j], out[j]["n_evals"], 0)
+                    if out[j] is not None
+                    else np.zeros(jobs[j].n, int)
+                    for j in range(len(jobs))
+                ]
             )
-        if recorded.all():
-            break
-    res = S.Result(**{k: jnp.asarray(v) for k, v in out.items()})
-    return res, compile_s, time.perf_counter() - t2
+            conv = np.concatenate(
+                [
+                    recorded[j] & out[j]["converged"] if out[j] is not None else recorded[j]
+                    for j in range(len(jobs))
+                ]
+            )
+            fail = np.concatenate(
+                [
+                    recorded[j] & out[j]["failed"] if out[j] is not None else recorded[j]
+                    for j in range(len(jobs))
+                ]
+            )
+            running = lane_job >= 0
+            now = np.asarray(state.n_evals)
+            evals[offsets[lane_job[running]] + lane_start[running]] = now[running]
+            bar.update(evals, flat_done, conv, fail, final=all(finished))
+    return compile_s
 
 
 def global_search(
@@ -321,6 +424,15 @@ def global_search(
     e.g. a neighbouring gait's optima); the batch keeps its static size n_starts.
     """
     settings = settings or settings_of(problem.case)
+    init_ctrl, n_ok, x0 = starts_of(problem, n_starts, seed, strategy, dtype, warm_ctrl, log)
+    res, compile_s, solve_s = solve_pool(
+        problem, x0, settings, pool=pool, log=log, progress=progress
+    )
+    return judge(problem, res, init_ctrl, n_ok, compile_s, solve_s, log)
+
+
+def starts_of(problem, n_starts, seed, strategy, dtype, warm_ctrl=None, log=print):
+    """The initial guesses of a search: (init_ctrl (N, 12, Np), IK count, x0 (N, n_free))."""
     key = jax.random.PRNGKey(seed)
     t0 = time.perf_counter()
     init_ctrl, n_ok = initial_guesses(problem, key, n_starts, strategy, dtype)
@@ -332,10 +444,12 @@ def global_search(
         f"  {strategy} guesses: {n_starts} starts ({int(n_ok)} solved the IK within "
         f"{guess.POSE_TRIES} random pelvis poses), {time.perf_counter() - t0:.1f} s"
     )
-    res, compile_s, solve_s = solve_pool(
-        problem, x0, settings, pool=pool, log=log, progress=progress
-    )
+    return init_ctrl, n_ok, x0
 
+
+def judge(problem, res, init_ctrl, n_ok, compile_s, solve_s, log=print) -> SearchResult:
+    """The solver's final points of a search, assessed and certified in float64."""
+    n_starts = int(res.x.shape[0])
     ctrl = problem.ctrl(res.x.astype(jnp.float64))
     cost, viol, dense = assess(problem, ctrl)
     viol = {k: np.asarray(v) for k, v in viol.items()}
@@ -532,35 +646,62 @@ def run_case(
 
     ``problem``: the case's `prepare`d problem; prepared here when not given. The compiled
     programs are keyed on its robot and layout, not on the case: every case of a sweep with the
-    same robot, Np, via points, cost samples, dtype and starts runs the same programs."""
-    t_start = time.perf_counter()
-    problem = problem or prepare(case, config_path)
+    same robot, Np, via points, cost samples and dtype runs the same programs."""
+    job = CaseJob(case, out, problem or prepare(case, config_path), log=log)
+    run_pool([job], settings_of(case), log=log, progress=progress)
+    return job.run
+
+
+class CaseJob:
+    """One case of a sweep as a job of `run_pool`: its guesses when its first start is
+    admitted (warm starts from the cases complete by then), its files as soon as its last
+    start is done."""
+
+    def __init__(self, case: CaseConfig, out: Path, problem: P.Problem, *, log=print):
+        self.case, self.out, self.problem, self.log = case, out, problem, log
+        self.n = case.n_starts
+        self.run = None
+
+    def ready(self) -> bool:
+        """Whether its starts may be admitted: no warm starts, or a case to take them from."""
+        return self.case.warm_starts <= 0 or warm_start_source(self.case, self.out)[0] is not None
+
+    def begin(self):
+        case, log = self.case, self.log
+        self.t_start = time.perf_counter()
+        robot = self.problem.robot
+        x0, x1 = case.swing_x()
+        gait = (
+            f"stride {case.stride} m"
+            if case.periodic
+            else f"fixed-configuration step, swing sole from x = {x0} m to {x1} m"
+        )
+        log(
+            f"case {case.name}: {robot.name} ({robot.mass:.1f} kg), {gait}, width "
+            f"{case.width} m, step {case.step_time} s, Np {case.n_ctrl}, {case.n_via} via "
+            f"points, {case.n_starts} starts, init {case.init}, {case.solver.dtype}"
+        )
+        self.source, warm_ctrl = warm_start_source(case, self.out)
+        self.n_warm = 0 if warm_ctrl is None else min(len(warm_ctrl), case.n_starts)
+        if self.n_warm:
+            log(f"  warm start: {self.n_warm} starts from the best solutions of case {self.source}")
+        self.init_ctrl, self.n_ok, x0 = starts_of(
+            self.problem, case.n_starts, case.seed, case.init, case.solver.dtype, warm_ctrl, log
+        )
+        return x0
+
+    def finish(self, res, compile_s, solve_s):
+        case, problem, log = self.case, self.problem, self.log
+        log(f"case {case.name}: its last start is done")
+        r = judge(problem, res, self.init_ctrl, self.n_ok, compile_s, solve_s, log)
+        self.run = _write_case(
+            case, self.out, problem, r, self.n_warm, self.source, self.t_start, log
+        )
+
+
+def _write_case(case, out, problem, r, n_warm, source, t_start, log) -> dict:
+    """Best start, MuJoCo C re-check, the case folder's files (run.json last), the report."""
     robot = problem.robot
-    x0, x1 = case.swing_x()
-    gait = (
-        f"stride {case.stride} m"
-        if case.periodic
-        else f"fixed-configuration step, swing sole from x = {x0} m to {x1} m"
-    )
-    log(
-        f"case {case.name}: {robot.name} ({robot.mass:.1f} kg), {gait}, width "
-        f"{case.width} m, step {case.step_time} s, Np {case.n_ctrl}, {case.n_via} via points, "
-        f"{case.n_starts} starts, init {case.init}, {case.solver.dtype}"
-    )
-    source, warm_ctrl = warm_start_source(case, out)
-    n_warm = 0 if warm_ctrl is None else min(len(warm_ctrl), case.n_starts)
-    if n_warm:
-        log(f"  warm start: {n_warm} starts from the best solutions of case {source}")
-    r = global_search(
-        problem,
-        n_starts=case.n_starts,
-        seed=case.seed,
-        strategy=case.init,
-        dtype=case.solver.dtype,
-        log=log,
-        progress=progress,
-        warm_ctrl=warm_ctrl,
-    )
     n_conv = int(r.converged.sum())
     best = int(np.nanargmin(np.where(r.converged, r.cost, np.nan))) if n_conv else -1
     log(
@@ -774,6 +915,7 @@ def run_sweep(cases, out: Path, *, config_path=None, study: str | None = None) -
             "cases": [c.name for c in cases],
         },
     )
+    pools: dict = {}  # the cases still to solve, by the program that solves them
     for case in cases:
         if records.case_complete(out / case.name):
             print(f"case {case.name}: complete in {out / case.name}, skipped")
@@ -782,7 +924,15 @@ def run_sweep(cases, out: Path, *, config_path=None, study: str | None = None) -
 
                 report_case(out / case.name)
             continue
-        run_case(case, out, config_path=config_path, problem=problems[case.name])
+        p = problems[case.name]
+        key = (p.robot, p.layout, settings_of(case), case.solver.dtype)
+        pools.setdefault(key, []).append(CaseJob(case, out, p))
+    # One pool per program: the lanes a case no longer needs take the next case's starts, and
+    # each case's files are written as soon as its last start is done.
+    for (_, _, settings, _), jobs in pools.items():
+        if len(jobs) > 1:
+            print(f"{len(jobs)} cases in one pool of {min(POOL, sum(j.n for j in jobs))} lanes")
+        run_pool(jobs, settings)
     done = [out / c.name for c in cases if records.case_complete(out / c.name)]
     if len(done) > 1:  # the sweep's own table, one row per case (as `jaxwalk report` writes it)
         from jaxwalk.report import sweep_markdown

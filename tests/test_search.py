@@ -115,9 +115,11 @@ def test_a_diverging_start_does_not_disturb_the_others(small_problem, small_run)
     x0 = prob.x_of(ctrl)
     settings = search.settings_of(SMALL)
 
+    lanes = search.lanes_of([prob], np.zeros(4, int))
+
     def solve(x0):
-        state = search.start_all(prob, x0, settings)
-        return search.resume_all(prob, state, jnp.full((4,), 6, jnp.int32), settings)
+        state = search.start_all(lanes, x0, settings)
+        return search.resume_all(lanes, state, jnp.full((4,), 6, jnp.int32), settings)
 
     clean, poisoned = solve(x0), solve(x0.at[1].set(jnp.nan))
     assert bool(poisoned.failed[1]) and not bool(clean.failed[1])
@@ -159,6 +161,12 @@ def test_every_gait_of_a_layout_runs_the_programs_compiled_for_another(small_pro
     )
     prob = search.prepare(other)
     assert prob.layout == small_problem.layout and prob.robot is small_problem.robot
+    # the one-point certificate and Jacobian (least-squares multipliers, for the points the
+    # solver's multipliers leave uncertified) in SMALL's layout, whatever SMALL's points needed
+    sol = io.read_npz(small_run[0] / "solutions.npz")
+    x0 = small_problem.x_of(jnp.asarray(sol["ctrl"][0]))
+    certify.certify(small_problem, x0, sol["lam_eq"][0], sol["lam_in"][0])
+    certify.jacobian(small_problem)(x0)
     programs = [
         search._initial_guesses,
         search.start_all,
@@ -166,6 +174,7 @@ def test_every_gait_of_a_layout_runs_the_programs_compiled_for_another(small_pro
         search.refill,
         search.assess,
         certify._certify_batch,
+        certify._jacobian,
     ]
     before = [f._cache_size() for f in programs]
     r = search.global_search(
@@ -191,6 +200,29 @@ def test_every_gait_of_a_layout_runs_the_programs_compiled_for_another(small_pro
     np.testing.assert_allclose(traced.max_violation, np.asarray(baked.max_violation), atol=1e-12)
     # and they are this gait's: the swing sole ends on its own footprint
     assert np.all(r.violation["swing_position"][r.converged] <= 1e-3)
+
+
+def test_two_cases_share_one_pool_and_each_gets_its_own_files(small_problem, small_run, tmp_path):
+    """Two gaits in one pool of SMALL's 4 lanes (its program: nothing compiles): the second
+    case's starts take the lanes the first one's finished starts leave, each case's folder is
+    complete as soon as its own starts are, and the second gives what it gives alone: the same
+    starts, certified the same, the same costs to 1e-9 (float64)."""
+    other = dataclasses.replace(SMALL, name="other", stride=0.2, width=0.21, step_time=0.7)
+    prob = search.prepare(other)
+    jobs = [search.CaseJob(SMALL, tmp_path, small_problem, log=lambda s: None)]
+    jobs.append(search.CaseJob(other, tmp_path, prob, log=lambda s: None))
+    before = search.resume_all._cache_size()
+    search.run_pool(jobs, search.settings_of(SMALL), pool=4, log=lambda s: None, progress=False)
+    assert search.resume_all._cache_size() == before
+    for name in ("small", "other"):
+        assert records.case_complete(tmp_path / name)
+    pooled = io.read_npz(tmp_path / "other" / "solutions.npz")
+    alone = search.global_search(
+        prob, n_starts=4, seed=3, strategy="arc", log=lambda s: None, progress=False
+    )
+    np.testing.assert_array_equal(pooled["init_ctrl"], alone.init_ctrl)
+    np.testing.assert_array_equal(pooled["converged"], alone.converged)
+    np.testing.assert_allclose(pooled["cost"], alone.cost, rtol=1e-9)
 
 
 def test_start_i_is_the_same_in_any_batch(biped):
