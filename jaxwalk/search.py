@@ -274,7 +274,7 @@ def solve_pool(problem, x0, settings, *, pool=POOL, log=print, progress=True):
     return job.result
 
 
-def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True) -> float:
+def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True) -> dict:
     """Solve the starts of every job in `pool` lanes of one compiled, vmapped solve.
 
     A lane holds one (job, start) pair and its job's gait (the lanes' problem has a lane axis:
@@ -291,7 +291,11 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True) -> float:
     ``begin()`` -> x0 (n, n_free), called when its first start is admitted, and
     ``finish(S.Result, compile_s, solve_s)``, called as soon as its last start is done (its
     files are written there, while the other jobs wait). A job that is not ready is admitted
-    anyway once every job before it has finished. Returns the compile seconds.
+    anyway once every job before it has finished.
+
+    Returns {"compile_s", "evaluations_used" (linearisations of the lanes' own starts),
+    "evaluations_computed" (lanes times the trips the batch made: a lane that is done, or idle,
+    still computes in lockstep)}.
     """
     problems = [j.problem for j in jobs]
     total = sum(j.n for j in jobs)
@@ -345,11 +349,14 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True) -> float:
     offsets = np.cumsum([0] + [j.n for j in jobs])
     bar = Progress(total, settings.max_evals) if progress else None
     paid = False  # the first job to finish carries the compile time
+    used = computed = 0
     while not all(finished):
         active = lane_job >= 0
         n_evals = np.asarray(state.n_evals)
         until = jnp.asarray(np.where(active, n_evals + CHUNK_EVALS, n_evals), jnp.int32)
         state = jax.block_until_ready(resume_all(lanes, state, until, settings))
+        step = np.asarray(state.n_evals) - n_evals
+        used, computed = used + int(step.sum()), computed + b * int(step.max(initial=0))
         done = np.asarray(state.done) & active
         if done.any():  # copy results off the device only when a lane has finished
             res = {k: np.asarray(v) for k, v in S.result(state)._asdict().items()}
@@ -402,7 +409,12 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True) -> float:
             now = np.asarray(state.n_evals)
             evals[offsets[lane_job[running]] + lane_start[running]] = now[running]
             bar.update(evals, flat_done, conv, fail, final=all(finished))
-    return compile_s
+    if computed:
+        log(
+            f"  {used} linearisations of {computed} computed by the {b} lanes were the starts' "
+            f"own ({100 * used / computed:.0f} %)"
+        )
+    return {"compile_s": compile_s, "evaluations_used": used, "evaluations_computed": computed}
 
 
 def global_search(

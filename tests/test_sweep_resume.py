@@ -1,14 +1,15 @@
 """A sweep killed mid-way resumes: finished cases are kept as they are, the rest is completed;
-and the same case and seed give bit-identical files in another process.
+and the same sweep gives bit-identical files in another process.
 
 Runs the real CLI in a child process on a small 3-case sweep (seeds 3, 1 and 3 again of
-`test_search`'s SMALL case): kill -9 once the first case's run.json is written and the second
-case's solve has compiled, then rerun to completion. The child uses the session's persistent
-compilation cache (conftest), and its case is SMALL's in every setting that reaches the
-compiled programs (robot, gait, Np, via points, starts, solver settings; the seed and the name
-do not), so on a cold machine it reuses the programs `test_search` compiled before it, and every
-later case and the rerun reuse them too. The third case, made by the rerun, repeats the first,
-made by the killed process. Slow (two jax start-ups and up to four small solves).
+`test_search`'s SMALL case), whose cases share one pool of 12 lanes: kill -9 once the first
+case's run.json is written, then rerun to completion (the two cases left, in a pool of 8). The
+child uses the session's persistent compilation cache (conftest), and its case is SMALL's in
+every setting that reaches the compiled programs but the number of lanes. A third process runs
+the whole sweep into a fresh folder: its first case, solved in the same lanes of the same pool
+as the killed process's, is bit for bit the same. (The third case repeats the first but solves
+in other lanes: a start's rounding may differ with its lane, so it is not compared bit for bit.)
+Slow (three jax start-ups and three small solves).
 """
 
 import dataclasses
@@ -48,7 +49,7 @@ seed = 1
 name = "again"
 seed = {SMALL.seed}
 """
-CASES = ["seed0", "seed1", "again"]  # one problem: its programs compile once (persistent cache)
+CASES = ["seed0", "seed1", "again"]  # one layout: one pool, one program (persistent cache)
 TIMEOUT = 1800.0  # s, per run: only a hang should reach it (beside other jobs 600 s did)
 
 
@@ -75,11 +76,11 @@ def test_killed_sweep_resumes(tmp_path):
         try:
             deadline = time.monotonic() + TIMEOUT
             first = out / CASES[0] / "run.json"
-            while not (first.exists() and log.read_text().count("compiled the batched solve") > 1):
+            while not first.exists():
                 assert child.poll() is None, f"sweep exited early:\n{log.read_text()}"
                 assert time.monotonic() < deadline, "no case finished in time"
                 time.sleep(0.05)
-            child.send_signal(signal.SIGKILL)  # at once: mid-way through the second case
+            child.send_signal(signal.SIGKILL)  # at once: before the next case is written
         finally:
             if child.poll() is None:
                 child.kill()
@@ -106,11 +107,24 @@ def test_killed_sweep_resumes(tmp_path):
         said = [line for line in rerun.stdout.splitlines() if line.startswith(f"case {name}:")]
         assert said and said[0].endswith("skipped"), rerun.stdout
     assert "again" not in before  # made by the rerun, from the same case and seed as seed0
+    same = (
+        io.read_npz(out / "seed0" / "solutions.npz"),
+        io.read_npz(out / "again" / "solutions.npz"),
+    )
+    for key in ("init_ctrl", "init"):  # the same starts
+        assert same[0][key].tobytes() == same[1][key].tobytes(), key
+
+    fresh = tmp_path / "fresh"
+    third = subprocess.run(
+        sweep_cmd(toml, fresh), capture_output=True, text=True, env=env, cwd=tmp_path,
+        timeout=TIMEOUT,
+    )  # fmt: skip
+    assert third.returncode == 0, third.stdout + third.stderr
     for name in ("solutions.npz", "best.npz"):
-        made, remade = io.read_npz(out / "seed0" / name), io.read_npz(out / "again" / name)
+        made, remade = io.read_npz(out / "seed0" / name), io.read_npz(fresh / "seed0" / name)
         assert made.keys() == remade.keys()
         for key in made:
             assert made[key].tobytes() == remade[key].tobytes(), f"{name}: {key} differs"
-    first, again = (io.read_json(out / n / "run.json")["summary"] for n in ("seed0", "again"))
+    first, again = (io.read_json(o / "seed0" / "run.json")["summary"] for o in (out, fresh))
     assert first.pop("versions")["machine"] == again.pop("versions")["machine"]
     assert first == again
