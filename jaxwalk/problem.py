@@ -867,7 +867,9 @@ def _layout(problem: Problem):
     seg, _ = spline.unit_segment(npc, np.linspace(0.0, 1.0, n_via))
     local = np.stack([problem.via_basis[:, seg + i, np.arange(n_via)] for i in range(4)], -1)
     n_seg = npc - 3
-    onehot = (seg[None, :] == np.arange(n_seg)[:, None]).astype(float)  # (segments, K)
+    # the via points of each segment: a contiguous range, seg is sorted
+    spans = [(int(np.searchsorted(seg, i)), int(np.searchsorted(seg, i, "right"))) for i in
+             range(n_seg)]  # fmt: skip
     # full control points (12 * Np) -> free parameters: ctrl = T x with T a signed selection
     t = np.stack([np.asarray(problem.ctrl_linear(e)).reshape(-1) for e in eye], -1)  # (12 Np, n)
     return {
@@ -879,7 +881,7 @@ def _layout(problem: Problem):
         "offset": offset,
         "state_map": state_map,
         "local": local.transpose(1, 0, 2),  # (K, 3, 4)
-        "onehot": onehot,
+        "spans": spans,
         "ctrl_map": t,
     }
 
@@ -948,7 +950,10 @@ def nlp_model(problem: Problem):
         h5 = hs.reshape(n_via, 3, 12, 3, 12)
         a = sum(h5[:, :, :, e, :, None] * bl[:, None, None, e, None, :] for e in range(3))
         loc = sum(bl[:, d, None, :, None, None] * a[:, d, :, None, :, :] for d in range(3))
-        seg = jnp.einsum("sk,kjnim->sjnim", jnp.asarray(lay["onehot"], hs.dtype), loc)
+        # per segment, the sum of its via points' blocks, as sums of slices: a product with a
+        # 0/1 matrix would be one matrix multiplication over all lanes, whose rounding differs
+        # with a lane's position in it (measured: 6e-11 in the Gram matrix, then other iterates)
+        seg = jnp.stack([loc[a:b].sum(0) for a, b in lay["spans"]])
         full = 0.0
         for i in range(npc - 3):  # segment i spans control points i .. i + 3
             full = full + jnp.pad(seg[i], ((0, 0), (i, npc - 4 - i), (0, 0), (i, npc - 4 - i)))

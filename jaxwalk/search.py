@@ -283,8 +283,9 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True) -> dict:
     (median 550): rather than carry finished starts to the end, every CHUNK_EVALS
     linearisations the lanes whose start is done (certified, failed or out of budget) take the
     next unstarted start, of the same job or of the next. Shapes never change (one compile),
-    and a start never sees another (each lane is elementwise; its rounding may differ with its
-    lane, not its arithmetic).
+    and a start never sees another (each lane is elementwise). Nor does its rounding depend on
+    its lane or on the number of lanes: no product mixes lanes (see `problem.nlp_model`'s Gram
+    matrix), so a start ends bit for bit where it ends alone (tested across pools of 4, 8, 12).
 
     jobs: all of one robot and layout, each with ``problem``, ``n`` (its starts), ``ready()``
     (may its starts be admitted now: a case whose warm starts wait for a finished case),

@@ -206,7 +206,8 @@ def test_two_cases_share_one_pool_and_each_gets_its_own_files(small_problem, sma
     """Two gaits in one pool of SMALL's 4 lanes (its program: nothing compiles): the second
     case's starts take the lanes the first one's finished starts leave, each case's folder is
     complete as soon as its own starts are, and the second gives what it gives alone: the same
-    starts, certified the same, the same costs to 1e-9 (float64)."""
+    starts, certified the same, the same costs bit for bit (a start's arithmetic does not depend
+    on its lane)."""
     other = dataclasses.replace(SMALL, name="other", stride=0.2, width=0.21, step_time=0.7)
     prob = search.prepare(other)
     jobs = [search.CaseJob(SMALL, tmp_path, small_problem, log=lambda s: None)]
@@ -222,7 +223,8 @@ def test_two_cases_share_one_pool_and_each_gets_its_own_files(small_problem, sma
     )
     np.testing.assert_array_equal(pooled["init_ctrl"], alone.init_ctrl)
     np.testing.assert_array_equal(pooled["converged"], alone.converged)
-    np.testing.assert_allclose(pooled["cost"], alone.cost, rtol=1e-9)
+    np.testing.assert_array_equal(pooled["cost"], alone.cost)
+    np.testing.assert_array_equal(pooled["ctrl"], alone.ctrl)
 
 
 def test_start_i_is_the_same_in_any_batch(biped):

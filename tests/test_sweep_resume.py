@@ -1,15 +1,14 @@
 """A sweep killed mid-way resumes: finished cases are kept as they are, the rest is completed;
-and the same sweep gives bit-identical files in another process.
+and the same case and seed give bit-identical files in another process, whatever lanes of
+whatever pool they are solved in.
 
 Runs the real CLI in a child process on a small 3-case sweep (seeds 3, 1 and 3 again of
 `test_search`'s SMALL case), whose cases share one pool of 12 lanes: kill -9 once the first
 case's run.json is written, then rerun to completion (the two cases left, in a pool of 8). The
 child uses the session's persistent compilation cache (conftest), and its case is SMALL's in
-every setting that reaches the compiled programs but the number of lanes. A third process runs
-the whole sweep into a fresh folder: its first case, solved in the same lanes of the same pool
-as the killed process's, is bit for bit the same. (The third case repeats the first but solves
-in other lanes: a start's rounding may differ with its lane, so it is not compared bit for bit.)
-Slow (three jax start-ups and three small solves).
+every setting that reaches the compiled programs but the number of lanes. The third case, made
+by the rerun in lanes 4-7 of 8, repeats the first, made by the killed process in lanes 0-3 of
+12. Slow (two jax start-ups and two small solves).
 """
 
 import dataclasses
@@ -107,24 +106,12 @@ def test_killed_sweep_resumes(tmp_path):
         said = [line for line in rerun.stdout.splitlines() if line.startswith(f"case {name}:")]
         assert said and said[0].endswith("skipped"), rerun.stdout
     assert "again" not in before  # made by the rerun, from the same case and seed as seed0
-    same = (
-        io.read_npz(out / "seed0" / "solutions.npz"),
-        io.read_npz(out / "again" / "solutions.npz"),
-    )
-    for key in ("init_ctrl", "init"):  # the same starts
-        assert same[0][key].tobytes() == same[1][key].tobytes(), key
-
-    fresh = tmp_path / "fresh"
-    third = subprocess.run(
-        sweep_cmd(toml, fresh), capture_output=True, text=True, env=env, cwd=tmp_path,
-        timeout=TIMEOUT,
-    )  # fmt: skip
-    assert third.returncode == 0, third.stdout + third.stderr
+    # ... in another process, in lanes 4-7 of a pool of 8 where seed0 had lanes 0-3 of 12
     for name in ("solutions.npz", "best.npz"):
-        made, remade = io.read_npz(out / "seed0" / name), io.read_npz(fresh / "seed0" / name)
+        made, remade = io.read_npz(out / "seed0" / name), io.read_npz(out / "again" / name)
         assert made.keys() == remade.keys()
         for key in made:
             assert made[key].tobytes() == remade[key].tobytes(), f"{name}: {key} differs"
-    first, again = (io.read_json(o / "seed0" / "run.json")["summary"] for o in (out, fresh))
+    first, again = (io.read_json(out / n / "run.json")["summary"] for n in ("seed0", "again"))
     assert first.pop("versions")["machine"] == again.pop("versions")["machine"]
     assert first == again
