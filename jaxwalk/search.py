@@ -285,7 +285,8 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True) -> dict:
     next unstarted start, of the same job or of the next. Shapes never change (one compile),
     and a start never sees another (each lane is elementwise). Nor does its rounding depend on
     its lane or on the number of lanes: no product mixes lanes (see `problem.nlp_model`'s Gram
-    matrix), so a start ends bit for bit where it ends alone (tested across pools of 4, 8, 12).
+    matrix), so a start ends bit for bit where it ends alone (tested across pools of 4, 8, 12;
+    a pool of 2 lanes still rounds otherwise, measured).
 
     jobs: all of one robot and layout, each with ``problem``, ``n`` (its starts), ``ready()``
     (may its starts be admitted now: a case whose warm starts wait for a finished case),
