@@ -280,26 +280,34 @@ def _fit_matrix(problem: Problem, s) -> np.ndarray:
     return np.linalg.pinv(a)
 
 
+ARC_S = np.linspace(0.0, 1.0, ARC_SAMPLES)  # t / t_f of the arc's samples
+ARC_BLEND = 3 * ARC_S**2 - 2 * ARC_S**3  # smoothstep from the start to the end
+ARC_BUMP = np.sin(np.pi * ARC_S) ** 2 * (ARC_S > 0) * (ARC_S < 1)  # the lift, 0 at both ends
+
+
+def _swing_arc(problem: Problem, dtype, height=None):
+    """The lifted swing-sole path (ARC_SAMPLES, 3): from its start to its end footprint at
+    y = -width, `height` (default: the floor clearance + 4 cm) above the floor at mid-step."""
+    g = problem.astype(dtype).gait
+    h = height if height is not None else g.bounds.floor_clearance + 0.04
+    return jnp.stack(
+        [
+            g.start[0] + (g.end[0] - g.start[0]) * jnp.asarray(ARC_BLEND, dtype),
+            jnp.broadcast_to(-g.width, ARC_S.shape),
+            h * jnp.asarray(ARC_BUMP, dtype),
+        ],
+        -1,
+    )
+
+
 def arc_guess(problem: Problem, q0, pelvis_pos, pelvis_rpy, height=None):
     """Full control points (S, 12, Np) from IK along a lifted swing-foot arc."""
     robot = problem.robot
     dtype = q0.dtype
-    g = problem.astype(dtype).gait
-    h = height if height is not None else g.bounds.floor_clearance + 0.04
-    s = np.linspace(0.0, 1.0, ARC_SAMPLES)  # t / t_f
-    blend = 3 * s**2 - 2 * s**3
-    bump = np.sin(np.pi * s) ** 2 * (s > 0) * (s < 1)
-    swing = jnp.stack(
-        [
-            g.start[0] + (g.end[0] - g.start[0]) * jnp.asarray(blend, dtype),
-            jnp.broadcast_to(-g.width, s.shape),
-            h * jnp.asarray(bump, dtype),
-        ],
-        -1,
-    )
+    swing = _swing_arc(problem, dtype, height)
     qf = q0[:, robot.mirror_index] * jnp.asarray(robot.mirror_sign, dtype)[None]
     end_pos, end_rpy = _pelvis_pose(problem, qf)
-    blend_j = jnp.asarray(blend, dtype)[:, None, None]
+    blend_j = jnp.asarray(ARC_BLEND, dtype)[:, None, None]
     pel_pos = pelvis_pos[None] * (1 - blend_j) + end_pos[None] * blend_j  # (K, S, 3)
     pel_rpy = pelvis_rpy[None] * (1 - blend_j) + end_rpy[None] * blend_j
 
@@ -314,7 +322,7 @@ def arc_guess(problem: Problem, q0, pelvis_pos, pelvis_rpy, height=None):
 
     qs = jax.vmap(per_start, in_axes=(0, 1, 1))(q0, pel_pos, pel_rpy)  # (S, K, 12)
     qs = qs.at[:, 0].set(q0).at[:, -1].set(qf)
-    fit = jnp.asarray(_fit_matrix(problem, s), dtype)
+    fit = jnp.asarray(_fit_matrix(problem, ARC_S), dtype)
     x = qs.reshape(qs.shape[0], -1) @ fit.T
     return problem.ctrl(x)
 
@@ -369,31 +377,19 @@ def fixed_guesses(problem: Problem, key, n, strategy: str, dtype, inputs: GuessI
     sideways, forward and vertical excursion at mid-step of its own per start (fold_in(key, i)
     then 2), so that starts differ even where both boundaries are given.
     """
-    g = problem.astype(dtype).gait
     q0, ok0 = _boundary_configurations(problem, key, n, 0, dtype, inputs)
     qf, ok1 = _boundary_configurations(problem, key, n, 1, dtype, inputs)
-    s = np.linspace(0.0, 1.0, ARC_SAMPLES)  # t / t_f
-    blend = 3 * s**2 - 2 * s**3
-    bj = jnp.asarray(blend, dtype)[None, :, None]
+    s = ARC_S
+    bj = jnp.asarray(ARC_BLEND, dtype)[None, :, None]
     if strategy == "line":
         qs = q0[:, None] * (1 - bj) + qf[:, None] * bj  # (n, K, 12)
     elif strategy == "arc":
-        h = g.bounds.floor_clearance + 0.04
-        x0, x1 = g.start[0], g.end[0]
-        bump = np.sin(np.pi * s) ** 2 * (s > 0) * (s < 1)
-        swing = jnp.stack(
-            [
-                x0 + (x1 - x0) * jnp.asarray(blend, dtype),
-                jnp.broadcast_to(-g.width, s.shape),
-                h * jnp.asarray(bump, dtype),
-            ],
-            -1,
-        )
+        swing = _swing_arc(problem, dtype)
         (p0, r0), (p1, r1) = _pelvis_pose(problem, q0), _pelvis_pose(problem, qf)
         keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.fold_in(key, i), 2))(jnp.arange(n))
         u = jax.vmap(lambda k: jax.random.uniform(k, (3,), dtype, -1.0, 1.0))(keys)
         excursion = u * jnp.asarray([0.03, 0.02, 0.02], dtype)[None]  # m, (n, 3)
-        bumpj = jnp.asarray(bump, dtype)[None, :, None]
+        bumpj = jnp.asarray(ARC_BUMP, dtype)[None, :, None]
         pel_pos = p0[:, None] * (1 - bj) + p1[:, None] * bj + excursion[:, None] * bumpj
         pel_rpy = r0[:, None] * (1 - bj) + r1[:, None] * bj
 

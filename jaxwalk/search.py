@@ -304,7 +304,9 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True) -> dict:
     b = min(pool, total)
     x0s: list = [None] * len(jobs)
     out: list = [None] * len(jobs)
-    recorded = [np.zeros(j.n, bool) for j in jobs]
+    offsets = np.cumsum([0] + [j.n for j in jobs])  # job j's starts: flat offsets[j] ...
+    recorded = np.zeros(total, bool)  # per start of every job, flat: for the progress line
+    evals, conv, fail = np.zeros(total, int), np.zeros(total, bool), np.zeros(total, bool)
     finished = [False] * len(jobs)
     began = [0.0] * len(jobs)
     lane_job = np.full(b, -1)  # the job and the start in each lane, -1 when idle
@@ -348,7 +350,6 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True) -> dict:
     compile_s = time.perf_counter() - t1
     log(f"  compiled the batched solve in {compile_s:.1f} s; solving...")
     began = [max(t, t1 + compile_s) for t in began]  # a job's solve time leaves the compile out
-    offsets = np.cumsum([0] + [j.n for j in jobs])
     bar = Progress(total, settings.max_evals) if progress else None
     paid = False  # the first job to finish carries the compile time
     used = computed = 0
@@ -370,10 +371,12 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True) -> dict:
                     }
                 for k, v in res.items():
                     out[j][k][i] = v[lane]
-                recorded[j][i] = True
+                f = offsets[j] + i
+                recorded[f], evals[f] = True, res["n_evals"][lane]
+                conv[f], fail[f] = res["converged"][lane], res["failed"][lane]
                 lane_job[lane] = lane_start[lane] = -1
         for j in range(len(jobs)):
-            if not finished[j] and recorded[j].all():
+            if not finished[j] and recorded[offsets[j] : offsets[j + 1]].all():
                 finished[j] = True
                 result = S.Result(**{k: jnp.asarray(v) for k, v in out[j].items()})
                 jobs[j].finish(result, 0.0 if paid else compile_s, time.perf_counter() - began[j])
@@ -386,31 +389,10 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True) -> dict:
             new = start_all(new_lanes, x0, settings)
             state, lanes = refill((state, lanes), (new, new_lanes), jnp.asarray(take))
         if bar is not None:
-            flat_done = np.concatenate(recorded)
-            evals = np.concatenate(
-                [
-                    np.where(recorded[j], out[j]["n_evals"], 0)
-                    if out[j] is not None
-                    else np.zeros(jobs[j].n, int)
-                    for j in range(len(jobs))
-                ]
-            )
-            conv = np.concatenate(
-                [
-                    recorded[j] & out[j]["converged"] if out[j] is not None else recorded[j]
-                    for j in range(len(jobs))
-                ]
-            )
-            fail = np.concatenate(
-                [
-                    recorded[j] & out[j]["failed"] if out[j] is not None else recorded[j]
-                    for j in range(len(jobs))
-                ]
-            )
-            running = lane_job >= 0
+            shown, running = evals.copy(), lane_job >= 0  # finished starts, then running ones
             now = np.asarray(state.n_evals)
-            evals[offsets[lane_job[running]] + lane_start[running]] = now[running]
-            bar.update(evals, flat_done, conv, fail, final=all(finished))
+            shown[offsets[lane_job[running]] + lane_start[running]] = now[running]
+            bar.update(shown, recorded, conv, fail, final=all(finished))
     if computed:
         log(
             f"  {used} linearisations of {computed} computed by the {b} lanes were the starts' "
@@ -675,10 +657,14 @@ class CaseJob:
         self.case, self.out, self.problem, self.log = case, out, problem, log
         self.n = case.n_starts
         self.run = None
+        self._warm = None  # (source, ctrl) found by `ready`, taken by `begin`
 
     def ready(self) -> bool:
         """Whether its starts may be admitted: no warm starts, or a case to take them from."""
-        return self.case.warm_starts <= 0 or warm_start_source(self.case, self.out)[0] is not None
+        if self.case.warm_starts <= 0:
+            return True
+        self._warm = warm_start_source(self.case, self.out)
+        return self._warm[0] is not None
 
     def begin(self):
         case, log = self.case, self.log
@@ -695,7 +681,7 @@ class CaseJob:
             f"{case.width} m, step {case.step_time} s, Np {case.n_ctrl}, {case.n_via} via "
             f"points, {case.n_starts} starts, init {case.init}, {case.solver.dtype}"
         )
-        self.source, warm_ctrl = warm_start_source(case, self.out)
+        self.source, warm_ctrl = self._warm or warm_start_source(case, self.out)
         self.n_warm = 0 if warm_ctrl is None else min(len(warm_ctrl), case.n_starts)
         if self.n_warm:
             log(f"  warm start: {self.n_warm} starts from the best solutions of case {self.source}")

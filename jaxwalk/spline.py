@@ -15,10 +15,6 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def _segment(n_ctrl: int, t, step_time: float):
-    return unit_segment(n_ctrl, np.asarray(t, dtype=float) / step_time)
-
-
 def unit_segment(n_ctrl: int, s):
     """Segment index j and local u of the normalised times s = t / t_f in [0, 1]."""
     if n_ctrl < 4:
