@@ -82,7 +82,15 @@ def _on_off(text: str) -> tuple[bool, ...]:
 
 
 def cmd_bench(args) -> int:
-    _positive(args, "starts", "via", "repeats", "pool", "jobs")
+    _positive(args, "starts", "via", "repeats", "jobs")
+    try:
+        pools = tuple(int(v) for v in args.pool.split(","))
+    except ValueError:
+        raise InputError(
+            f"--pool: expected lanes or a comma-separated list, got {args.pool!r}"
+        ) from None
+    if min(pools) < 1:
+        raise InputError(f"--pool must be >= 1, got {min(pools)}")
     if args.max_time <= 0:
         raise InputError(f"--max-time must be > 0 s, got {args.max_time}")
     solvers = tuple(args.solvers.split(","))
@@ -169,14 +177,17 @@ def cmd_bench(args) -> int:
             out=out / "trip.json",
         )
         return 0
-    from jaxwalk.search import bench_search
+    from jaxwalk.search import bench_pool, bench_search
 
+    if len(pools) > 1:
+        bench_pool(config=args.config, starts=args.starts, pools=pools, out=out)
+        return 0
     bench_search(
         config=args.config,
         starts=args.starts,
         out=out / "search.json",
         against=args.against,
-        pool=args.pool,
+        pool=pools[0],
     )
     return 0
 
@@ -184,13 +195,29 @@ def cmd_bench(args) -> int:
 def cmd_sweep(args) -> int:
     from jaxwalk.config import load_study, load_sweep
 
+    _positive(args, "pool", "num_processes")
+
     cases = load_sweep(args.config, starts=args.starts, seed=args.seed)
     study = load_study(args.config)
     out_folder(args.out, create=False)  # created once every case is checked
     setup_jax(x64=True)  # the solve runs in the case's dtype; the assessment is float64
+    if args.distributed or args.coordinator or args.num_processes or args.process_id is not None:
+        explicit = (args.coordinator, args.num_processes, args.process_id)
+        if any(a is None for a in explicit) and not all(a is None for a in explicit):
+            raise InputError(
+                "--coordinator, --num-processes and --process-id go together (or give "
+                "--distributed alone, to read them from the cluster's environment)"
+            )
+        if args.num_processes is not None and not 0 <= args.process_id < args.num_processes:
+            raise InputError(f"--process-id: {args.process_id} is not in 0 ... --num-processes - 1")
+        from jaxwalk.runtime import start_processes
+
+        start_processes(*explicit)
     from jaxwalk.search import run_sweep
 
-    return run_sweep(cases, Path(args.out), config_path=Path(args.config), study=study)
+    return run_sweep(
+        cases, Path(args.out), config_path=Path(args.config), study=study, pool=args.pool
+    )
 
 
 def cmd_verify(args) -> int:
@@ -776,6 +803,27 @@ def main(argv=None) -> int:
     s.add_argument("--out", default="out", help="output folder (one subfolder per case)")
     s.add_argument("--starts", type=int, default=None, help="override n_starts of every case")
     s.add_argument("--seed", type=int, default=None, help="override seed of every case")
+    s.add_argument(
+        "--pool",
+        type=int,
+        default=64,
+        help="lanes of the batched solve per device (refilled as starts finish; at least 4 "
+        "wherever there are fewer starts)",
+    )
+    s.add_argument(
+        "--coordinator",
+        metavar="HOST:PORT",
+        help="run as one of several processes (jax.distributed): the address of process 0, the "
+        "same for every process; with --num-processes and --process-id",
+    )
+    s.add_argument("--num-processes", type=int, help="how many processes run the sweep")
+    s.add_argument("--process-id", type=int, help="this process: 0 ... --num-processes - 1")
+    s.add_argument(
+        "--distributed",
+        action="store_true",
+        help="run as one of several processes whose coordinator, count and id "
+        "jax.distributed.initialize reads from the cluster's environment (SLURM, Open MPI)",
+    )
     r = _command(
         sub,
         "report",
@@ -912,7 +960,10 @@ def main(argv=None) -> int:
         help="search: an earlier solutions.npz of the same case and seed, compared start by start",
     )
     b.add_argument(
-        "--pool", type=int, default=64, help="search: lanes of the batched solve (refilled)"
+        "--pool",
+        default="64",
+        help="search: lanes per device of the batched solve (refilled); a list (8,16,32,64) "
+        "runs the search once per size and writes pool.json, pool.md and pool.png",
     )
     wk = _command(
         sub,

@@ -52,3 +52,49 @@ def check_flags() -> None:
             RuntimeWarning,
             stacklevel=3,
         )
+
+
+def start_processes(coordinator=None, num_processes=None, process_id=None) -> None:
+    """Join a run of several processes on JAX's own runtime (`jax.distributed`), before
+    anything else touches jax's devices. With no arguments, `jax.distributed.initialize` reads
+    the cluster's environment itself (SLURM, Open MPI, ...); otherwise every process gives the
+    same coordinator ``HOST:PORT`` and count and its own id, 0 ... num_processes - 1."""
+    import jax
+
+    jax.distributed.initialize(
+        coordinator_address=coordinator, num_processes=num_processes, process_id=process_id
+    )
+
+
+class Hosts:
+    """The processes of this run as one of them sees them (one, unless `start_processes` joined
+    several): which one it is, and the two exchanges the sweep needs between them. Every
+    process must make the same exchanges in the same order (they are collectives)."""
+
+    def __init__(self):
+        import jax
+
+        self.count, self.index = jax.process_count(), jax.process_index()
+        self.main = self.index == 0  # the process that reads and writes the files
+
+    def gather(self, tree):
+        """Each leaf stacked over the processes: (count, ...), process i's at [i]."""
+        import jax
+        import numpy as np
+
+        if self.count == 1:
+            return jax.tree.map(lambda a: np.asarray(a)[None], tree)
+        from jax.experimental import multihost_utils
+
+        return jax.tree.map(np.asarray, multihost_utils.process_allgather(tree))
+
+    def share(self, tree):
+        """The main process's tree on every process (the others pass one of the same shapes)."""
+        import jax
+        import numpy as np
+
+        if self.count == 1:
+            return tree
+        from jax.experimental import multihost_utils
+
+        return jax.tree.map(np.asarray, multihost_utils.broadcast_one_to_all(tree))

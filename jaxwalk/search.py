@@ -27,6 +27,7 @@ from jaxwalk import solver as S
 from jaxwalk.certify import Certificate, certify_kkt_point
 from jaxwalk.config import CaseConfig, ConfigError, check_against_robot
 from jaxwalk.robot import load_robot
+from jaxwalk.runtime import Hosts
 from jaxwalk.verify import verify_best
 
 
@@ -184,14 +185,34 @@ def refill(state, fresh, take):
     return jax.tree.map(pick, state, fresh)
 
 
-@jax.jit
-def exact_costs(problem, x):
-    problem = problem.astype(jnp.float64)
-    return P.exact_cost(problem, problem.ctrl(x.astype(jnp.float64)))
+# This process's devices each hold a block of the lanes and run the one-device programs above on
+# it: the same compiled arithmetic wherever a block runs, so a start ends bit for bit the same on
+# any device and with any number of devices (in blocks of MIN_LANES or more). The calls are
+# dispatched to every device before any is waited for, so the devices solve at once. (A
+# shard_map of the lane axis over the devices, tried first, compiles a partitioned program whose
+# arithmetic is not the one-device program's: 2 forced host devices of 4 lanes each ended the
+# same 8 starts up to 1.1 apart in x after 150 linearisations.)
+
+
+def _blocks(tree, devices) -> list:
+    """A host pytree of lane-batched arrays cut into one block of lanes per device, each put on
+    its device."""
+    size = len(jax.tree.leaves(tree)[0]) // len(devices)
+
+    def block(k):
+        return jax.tree.map(lambda a: np.asarray(a)[k * size : (k + 1) * size], tree)
+
+    return [jax.device_put(block(k), d) for k, d in enumerate(devices)]
+
+
+def _host(blocks, field) -> np.ndarray:
+    """One field of every block's state, joined on the host in lane order."""
+    return np.concatenate([np.asarray(field(b)) for b in blocks])
 
 
 CHUNK_EVALS = 40  # evaluations per start between progress reports (and lane refills)
-POOL = 64  # lanes of the batched solve: a lane whose start is done takes the next start
+POOL = 64  # lanes per device of the batched solve: a lane whose start is done takes the next start
+MIN_LANES = 4  # no device gets fewer: a start rounds the same in any block of 4 lanes or more
 
 
 class Progress:
@@ -246,6 +267,7 @@ class SearchResult(NamedTuple):
     n_ik_ok: int
     compile_s: float
     solve_s: float
+    pool: dict | None = None  # run_pool's account: lanes, devices, evaluations used and computed
 
 
 class _Given:
@@ -253,6 +275,7 @@ class _Given:
 
     def __init__(self, problem, x0):
         self.problem, self.x0, self.n = problem, x0, int(x0.shape[0])
+        self.dtype = np.asarray(x0).dtype
         self.result = None
 
     def ready(self):
@@ -274,8 +297,9 @@ def solve_pool(problem, x0, settings, *, pool=POOL, log=print, progress=True):
     return job.result
 
 
-def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True) -> dict:
-    """Solve the starts of every job in `pool` lanes of one compiled, vmapped solve.
+def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None) -> dict:
+    """Solve the starts of every job in lanes of one compiled, vmapped solve, on every device of
+    every process of the run.
 
     A lane holds one (job, start) pair and its job's gait (the lanes' problem has a lane axis:
     `lanes_of`), so the lanes of one program can solve several cases at once. A batch would run
@@ -285,23 +309,40 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True) -> dict:
     next unstarted start, of the same job or of the next. Shapes never change (one compile),
     and a start never sees another (each lane is elementwise). Nor does its rounding depend on
     its lane or on the number of lanes: no product mixes lanes (see `problem.nlp_model`'s Gram
-    matrix), so a start ends bit for bit where it ends alone (tested across pools of 4, 8, 12;
-    a pool of 2 lanes still rounds otherwise, measured).
+    matrix), so a start ends bit for bit where it ends alone, in any block of at least
+    MIN_LANES lanes (tested across pools of 4, 8, 12; a block of 2 lanes rounds otherwise,
+    measured), which is why no device gets fewer.
 
-    jobs: all of one robot and layout, each with ``problem``, ``n`` (its starts), ``ready()``
-    (may its starts be admitted now: a case whose warm starts wait for a finished case),
-    ``begin()`` -> x0 (n, n_free), called when its first start is admitted, and
-    ``finish(S.Result, compile_s, solve_s)``, called as soon as its last start is done (its
-    files are written there, while the other jobs wait). A job that is not ready is admitted
-    anyway once every job before it has finished.
+    ``pool``: lanes per device (at most; fewer where the jobs have fewer starts, but not fewer
+    than MIN_LANES). Each device of this process runs its block of lanes (`_blocks`), and with
+    several processes (`runtime.start_processes`) each process its own blocks: the lanes are
+    numbered across the processes, every process keeps the same book of which lane holds which
+    start (the lanes' progress is exchanged every chunk, `runtime.Hosts`), and the main process
+    alone makes the jobs' starts (``begin``, shared with the others) and writes their files.
 
-    Returns {"compile_s", "evaluations_used" (linearisations of the lanes' own starts),
-    "evaluations_computed" (lanes times the trips the batch made: a lane that is done, or idle,
-    still computes in lockstep)}.
+    jobs: all of one robot and layout, each with ``problem``, ``n`` (its starts), ``dtype``
+    (its starts'), ``ready()`` (may its starts be admitted now: a case whose warm starts wait
+    for a finished case), ``begin()`` -> x0 (n, n_free), called on the main process when its
+    first start is admitted, and ``finish(S.Result, compile_s, solve_s)``, called on every
+    process as soon as its last start is done (its files are written there, while the other
+    jobs wait). A job that is not ready is admitted anyway once every job before it has
+    finished.
+
+    ``hosts``: the processes' exchanges (default `runtime.Hosts()`; the tests pass threads).
+
+    Returns {"compile_s", "lanes" (all processes'), "devices", "processes", "evaluations_used"
+    (linearisations of the lanes' own starts), "evaluations_computed" (lanes times the trips
+    the batch made: a lane that is done, or idle, still computes in lockstep)}.
     """
+    hosts = hosts or Hosts()
     problems = [j.problem for j in jobs]
     total = sum(j.n for j in jobs)
-    b = min(pool, total)
+    devices = jax.local_devices()
+    n_dev = len(devices)
+    per_device = min(pool, max(MIN_LANES, -(-total // (n_dev * hosts.count))))
+    b_local = per_device * n_dev
+    b = b_local * hosts.count  # every process's lanes; this one's: mine
+    mine = slice(hosts.index * b_local, (hosts.index + 1) * b_local)
     x0s: list = [None] * len(jobs)
     out: list = [None] * len(jobs)
     offsets = np.cumsum([0] + [j.n for j in jobs])  # job j's starts: flat offsets[j] ...
@@ -322,47 +363,64 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True) -> dict:
             if j == len(jobs):
                 break
             if x0s[j] is None:
-                if not (jobs[j].ready() or all(finished[:j])):
+                ready = all(finished[:j]) or bool(
+                    hosts.share(np.asarray(jobs[j].ready() if hosts.main else False))
+                )
+                if not ready:
                     break
-                x0s[j] = np.asarray(jobs[j].begin())
+                blank = np.zeros((jobs[j].n, problems[j].n_free), jobs[j].dtype)
+                x0s[j] = hosts.share(np.asarray(jobs[j].begin()) if hosts.main else blank)
                 began[j] = time.perf_counter()
             picks.append((lane, j, queue[1]))
             queue[1] += 1
         return picks
 
-    def fresh(picks):  # per-lane problems and starts for every lane, the picks' rows set
+    def fresh(picks):  # this process's lanes' problems and starts, the picks' rows set
         job = np.zeros(b, int)
         x0 = np.zeros((b, problems[0].n_free), x0s[picks[0][1]].dtype)
         for lane, j, i in picks:
             job[lane], x0[lane] = j, x0s[j][i]
             lane_job[lane], lane_start[lane] = j, i
-        return lanes_of(problems, job), x0
+        return _blocks((lanes_of(problems, job[mine]), x0[mine]), devices)
 
     t1 = time.perf_counter()
-    lanes, x0 = fresh(admit(range(b)))
-    lanes = jax.device_put(lanes)
-    state = start_all(lanes, x0, settings)
+    held = [(lanes, start_all(lanes, x0, settings)) for lanes, x0 in fresh(admit(range(b)))]
     # A call that runs no step compiles the solve (and fills jit's cache, which .lower().compile()
     # does not, so that later calls with the same layout and settings reuse the program).
-    zero = jnp.zeros((b,), jnp.int32)
-    jax.block_until_ready(resume_all(lanes, state, zero, settings))
-    jax.block_until_ready(refill((state, lanes), (state, lanes), zero > 0))
+    zero = _blocks(np.zeros(b_local, np.int32), devices)
+    jax.block_until_ready([resume_all(*h, z, settings) for h, z in zip(held, zero)])
+    jax.block_until_ready([refill(h, h, z > 0) for h, z in zip(held, zero)])
     compile_s = time.perf_counter() - t1
-    log(f"  compiled the batched solve in {compile_s:.1f} s; solving...")
+    where = f"{n_dev} device{'s' * (n_dev > 1)}" + (
+        f" in each of {hosts.count} processes" if hosts.count > 1 else ""
+    )
+    log(f"  compiled the batched solve in {compile_s:.1f} s; solving in {b} lanes ({where})...")
     began = [max(t, t1 + compile_s) for t in began]  # a job's solve time leaves the compile out
-    bar = Progress(total, settings.max_evals) if progress else None
+    bar = Progress(total, settings.max_evals) if progress and hosts.main else None
     paid = False  # the first job to finish carries the compile time
     used = computed = 0
     while not all(finished):
+        n_evals = hosts.gather(_host(held, lambda h: h[1].n_evals)).reshape(b)
         active = lane_job >= 0
-        n_evals = np.asarray(state.n_evals)
-        until = jnp.asarray(np.where(active, n_evals + CHUNK_EVALS, n_evals), jnp.int32)
-        state = jax.block_until_ready(resume_all(lanes, state, until, settings))
-        step = np.asarray(state.n_evals) - n_evals
+        until = np.where(active, n_evals + CHUNK_EVALS, n_evals).astype(np.int32)
+        held = [  # every device's call dispatched before any is waited for
+            (lanes, resume_all(lanes, state, u, settings))
+            for (lanes, state), u in zip(held, _blocks(until[mine], devices))
+        ]
+        jax.block_until_ready(held)
+        now, done = (
+            a.reshape(b)
+            for a in hosts.gather(
+                (_host(held, lambda h: h[1].n_evals), _host(held, lambda h: h[1].done))
+            )
+        )
+        step, n_evals = now - n_evals, now
         used, computed = used + int(step.sum()), computed + b * int(step.max(initial=0))
-        done = np.asarray(state.done) & active
-        if done.any():  # copy results off the device only when a lane has finished
-            res = {k: np.asarray(v) for k, v in S.result(state)._asdict().items()}
+        done = done & active
+        if done.any():  # copy results off the devices only when a lane has finished
+            blocks = [S.result(state) for _, state in held]
+            local = {k: _host(blocks, lambda r, k=k: getattr(r, k)) for k in S.Result._fields}
+            res = {k: v.reshape((b,) + v.shape[2:]) for k, v in hosts.gather(local).items()}
             for lane in np.flatnonzero(done):
                 j, i = lane_job[lane], lane_start[lane]
                 if out[j] is None:
@@ -385,12 +443,13 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True) -> dict:
         if picks:
             take = np.zeros(b, bool)
             take[[lane for lane, _, _ in picks]] = True
-            new_lanes, x0 = fresh(picks)
-            new = start_all(new_lanes, x0, settings)
-            state, lanes = refill((state, lanes), (new, new_lanes), jnp.asarray(take))
+            held = [
+                refill(h, (new_lanes, start_all(new_lanes, x0, settings)), t)
+                for h, (new_lanes, x0), t in zip(held, fresh(picks), _blocks(take[mine], devices))
+            ]
+            now = np.where(take, 0, now)  # a new start has made no linearisation yet
         if bar is not None:
             shown, running = evals.copy(), lane_job >= 0  # finished starts, then running ones
-            now = np.asarray(state.n_evals)
             shown[offsets[lane_job[running]] + lane_start[running]] = now[running]
             bar.update(shown, recorded, conv, fail, final=all(finished))
     if computed:
@@ -398,7 +457,14 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True) -> dict:
             f"  {used} linearisations of {computed} computed by the {b} lanes were the starts' "
             f"own ({100 * used / computed:.0f} %)"
         )
-    return {"compile_s": compile_s, "evaluations_used": used, "evaluations_computed": computed}
+    return {
+        "compile_s": compile_s,
+        "lanes": b,
+        "devices": n_dev * hosts.count,
+        "processes": hosts.count,
+        "evaluations_used": used,
+        "evaluations_computed": computed,
+    }
 
 
 def global_search(
@@ -421,10 +487,10 @@ def global_search(
     """
     settings = settings or settings_of(problem.case)
     init_ctrl, n_ok, x0 = starts_of(problem, n_starts, seed, strategy, dtype, warm_ctrl, log)
-    res, compile_s, solve_s = solve_pool(
-        problem, x0, settings, pool=pool, log=log, progress=progress
-    )
-    return judge(problem, res, init_ctrl, n_ok, compile_s, solve_s, log)
+    job = _Given(problem, x0)
+    stats = run_pool([job], settings, pool=pool, log=log, progress=progress)
+    res, compile_s, solve_s = job.result
+    return judge(problem, res, init_ctrl, n_ok, compile_s, solve_s, log)._replace(pool=stats)
 
 
 def starts_of(problem, n_starts, seed, strategy, dtype, warm_ctrl=None, log=print):
@@ -605,7 +671,8 @@ def _machine() -> dict:
         "isa": isa,
         "cores": _cores(),
         "backend": jax.default_backend(),
-        "devices": [str(d) for d in jax.devices()],
+        "devices": [str(d) for d in jax.devices()],  # every process's
+        "processes": jax.process_count(),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }
 
@@ -655,8 +722,9 @@ class CaseJob:
 
     def __init__(self, case: CaseConfig, out: Path, problem: P.Problem, *, log=print):
         self.case, self.out, self.problem, self.log = case, out, problem, log
-        self.n = case.n_starts
-        self.run = None
+        self.n, self.dtype = case.n_starts, np.dtype(case.solver.dtype)
+        self.main = Hosts().main  # the main process judges the starts and writes the files
+        self.run = None  # run.json's record, on the main process
         self._warm = None  # (source, ctrl) found by `ready`, taken by `begin`
 
     def ready(self) -> bool:
@@ -691,6 +759,8 @@ class CaseJob:
         return x0
 
     def finish(self, res, compile_s, solve_s):
+        if not self.main:
+            return
         case, problem, log = self.case, self.problem, self.log
         log(f"case {case.name}: its last start is done")
         r = judge(problem, res, self.init_ctrl, self.n_ok, compile_s, solve_s, log)
@@ -890,49 +960,62 @@ def _robot_of(case: CaseConfig, robot) -> str:
     return case.robot if robot.spec_path.resolve() == named else _rel(robot.spec_path)
 
 
-def run_sweep(cases, out: Path, *, config_path=None, study: str | None = None) -> int:
+def run_sweep(
+    cases, out: Path, *, config_path=None, study: str | None = None, pool: int = POOL
+) -> int:
     """Every case not yet complete; Ctrl-C leaves every finished case intact.
 
     ``out/sweep.json`` records the sweep (file, study kind, case names in order) so that
     ``jaxwalk report`` can rebuild the study's files; the study's files are written at the end.
+    With several processes (`runtime.start_processes`) every one runs this with the same cases:
+    the main process decides from its files which cases are still to solve, and it alone
+    writes; the others lend their devices' lanes to the pools.
     """
-    io.out_folder(out, create=False)
+    hosts = Hosts()
+    say = print if hosts.main else (lambda *a, **k: None)
+    if hosts.main:
+        io.out_folder(out, create=False)
     _git_commit()  # the code this process runs, before anything can change the checkout
+    complete = [records.case_complete(out / c.name) if hosts.main else False for c in cases]
+    complete = [bool(c) for c in hosts.share(np.asarray(complete, bool))]
     # Every case is checked (against its robot, and its starts against the free memory) before
     # the first compiles, or anything is written: a bad last case must not cost the first one's
     # search.
     problems = {}
-    for case in cases:
-        if not records.case_complete(out / case.name):
+    for case, done in zip(cases, complete):
+        if not done:
             problems[case.name] = prepare(case, config_path)
             check_memory(problems[case.name], config_path)
-    io.out_folder(out)
-    records.write_sweep(
-        out,
-        {
-            "config_path": _rel(config_path) if config_path is not None else None,
-            "study": study,
-            "cases": [c.name for c in cases],
-        },
-    )
+    if hosts.main:
+        io.out_folder(out)
+        records.write_sweep(
+            out,
+            {
+                "config_path": _rel(config_path) if config_path is not None else None,
+                "study": study,
+                "cases": [c.name for c in cases],
+            },
+        )
     pools: dict = {}  # the cases still to solve, by the program that solves them
-    for case in cases:
-        if records.case_complete(out / case.name):
-            print(f"case {case.name}: complete in {out / case.name}, skipped")
-            if not (out / case.name / "summary.md").is_file():  # killed while reporting
+    for case, done in zip(cases, complete):
+        if done:
+            say(f"case {case.name}: complete in {out / case.name}, skipped")
+            if hosts.main and not (out / case.name / "summary.md").is_file():  # killed reporting
                 from jaxwalk.report import report_case
 
                 report_case(out / case.name)
             continue
         p = problems[case.name]
         key = (p.robot, p.layout, settings_of(case), case.solver.dtype)
-        pools.setdefault(key, []).append(CaseJob(case, out, p))
+        pools.setdefault(key, []).append(CaseJob(case, out, p, log=say))
     # One pool per program: the lanes a case no longer needs take the next case's starts, and
     # each case's files are written as soon as its last start is done.
     for (_, _, settings, _), jobs in pools.items():
         if len(jobs) > 1:
-            print(f"{len(jobs)} cases in one pool of {min(POOL, sum(j.n for j in jobs))} lanes")
-        run_pool(jobs, settings)
+            say(f"{len(jobs)} cases in one pool")
+        run_pool(jobs, settings, pool=pool, log=say)
+    if not hosts.main:
+        return 0
     done = [out / c.name for c in cases if records.case_complete(out / c.name)]
     if len(done) > 1:  # the sweep's own table, one row per case (as `jaxwalk report` writes it)
         from jaxwalk.report import sweep_markdown
@@ -999,7 +1082,12 @@ def bench_search(
     res = {
         "config": case.to_dict(),
         "n_starts": k,
-        "pool": min(pool, k),
+        "pool": pool,  # lanes per device asked for; r.pool: what ran
+        "lanes": r.pool["lanes"],
+        "devices": r.pool["devices"],
+        "evaluations_used": r.pool["evaluations_used"],
+        "evaluations_computed": r.pool["evaluations_computed"],
+        "evaluations_useful": r.pool["evaluations_used"] / r.pool["evaluations_computed"],
         "n_converged": n,
         "n_stopped_on_test": int(np.sum(r.stopped_on_test)),
         "best_certified_J": float(cert_cost.min()) if n else None,
@@ -1025,6 +1113,77 @@ def bench_search(
     io.write_text(Path(out).with_suffix(".md"), md)
     print(md)
     return res
+
+
+def bench_pool(config="sweeps/paper.toml", starts=None, pools=(8, 16, 32, 64), out=Path("out")):
+    """`bench_search` of the same starts once per pool size (lanes per device), one after the
+    other in this process: wall, compile, evaluations used against computed and time per
+    certified start of each, into out/pool.json, pool.md and pool.png (each size's own table in
+    out/pool_L/search.md)."""
+    out = Path(out)
+    runs = [
+        bench_search(config, starts, out / f"pool_{lanes}" / "search.json", pool=lanes)
+        for lanes in pools
+    ]
+    keys = ("pool", "lanes", "devices", "n_starts", "n_converged", "best_certified_J", "wall_s")
+    keys += ("compile_s", "solve_s", "per_converged_s", "evaluations_used")
+    keys += ("evaluations_computed", "evaluations_useful")
+    res = {
+        "config": runs[0]["config"],
+        "cores": _cores(),
+        "device": runs[0]["device"],
+        "versions": runs[0]["versions"],
+        "runs": [{k: r[k] for k in keys} for r in runs],
+    }
+    io.write_json(out / "pool.json", res)
+    lines = [
+        f"# Pool sizes: the first {runs[0]['n_starts']} starts of case "
+        f"'{runs[0]['config']['name']}' ({res['cores']} cores, {res['device']})",
+        "",
+        "| lanes per device | lanes | certified | best (J) | wall (s) | compile (s) | "
+        "s per certified start | evaluations used / computed |",
+        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for r in res["runs"]:
+        best = "-" if r["best_certified_J"] is None else f"{r['best_certified_J']:.3f}"
+        per = "-" if r["per_converged_s"] is None else f"{r['per_converged_s']:.1f}"
+        lines.append(
+            f"| {r['pool']} | {r['lanes']} | {r['n_converged']}/{r['n_starts']} | {best} | "
+            f"{r['wall_s']:.0f} | {r['compile_s']:.0f} | {per} | {r['evaluations_used']} / "
+            f"{r['evaluations_computed']} ({100 * r['evaluations_useful']:.0f} %) |"
+        )
+    io.write_text(out / "pool.md", "\n".join(lines) + "\n")
+    _pool_figure(res, out / "pool.png")
+    print("\n".join(lines))
+    return res
+
+
+def _pool_figure(res: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [r for r in res["runs"] if r["per_converged_s"] is not None]
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    lanes = [r["lanes"] for r in runs]
+    ax.plot(lanes, [r["per_converged_s"] for r in runs], "o-", color="C0")
+    ax.set_xscale("log", base=2)
+    ax.set_xticks(lanes, [str(n) for n in lanes])
+    ax.set_xlabel("lanes")
+    ax.set_ylabel("wall s per certified start", color="C0")
+    ax.set_ylim(bottom=0)
+    right = ax.twinx()
+    right.plot(lanes, [100 * r["evaluations_useful"] for r in runs], "s--", color="C1")
+    right.set_ylabel("evaluations useful (%)", color="C1")
+    right.set_ylim(0, 105)
+    ax.set_title(f"{runs[0]['n_starts']} starts, {res['cores']} cores, {res['device']}")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)
 
 
 def _cores() -> int:

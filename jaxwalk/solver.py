@@ -287,6 +287,26 @@ def _bfgs(b, s, y, curvature_max):
     return jnp.where(ok, new, b)
 
 
+def _cholesky_solve(h, g):
+    """h^-1 g for a symmetric positive definite h."""
+    return jax.scipy.linalg.cho_solve((jnp.linalg.cholesky(h), True), g)
+
+
+# Over lanes (vmap), on CPU one matrix at a time: jaxlib's batched LAPACK kernels (potrf, trsm)
+# fan a batch out into the intra-op thread pool they are themselves running on and wait for it,
+# so with as many CPU devices as pool threads (2 forced host devices on 2 cores) every thread
+# waits and the solve deadlocks (seen in jaxlib 0.10.2). It costs nothing measurable here: the
+# Cholesky is 0.05 ms of a lane's ~100 ms loop trip (results/bench/trip.json). Elsewhere (GPU)
+# the batched kernel.
+_cholesky_solve_lanewise = jax.custom_batching.sequential_vmap(_cholesky_solve)
+
+
+def _spd_solve(h, g):
+    if jax.default_backend() == "cpu":
+        return _cholesky_solve_lanewise(h, g)
+    return _cholesky_solve(h, g)
+
+
 def model_value(model: Model, lin, p, b, lam_eq, lam_in, mu):
     """m(p) without the damping term: psi of the linearised problem plus p.B.p / 2."""
     dp, de, di = model.jvp(lin, p)
@@ -319,8 +339,7 @@ def model_step(model: Model, lin, b, lam_eq, lam_in, mu, nu, iters: int):
         grad = model.vjp(lin, d1, w_eq, w_in) + b @ p + nu * p
         d_in = jnp.where(lam_in + mu * ci > 0, mu, 0.0)
         h = model.gram(lin, d2, jnp.full_like(ce, mu), d_in) + b + nu * eye
-        chol = jnp.linalg.cholesky(0.5 * (h + h.T))
-        d = -jax.scipy.linalg.cho_solve((chol, True), grad)
+        d = -_spd_solve(0.5 * (h + h.T), grad)
         d = jnp.where(_finite(d), d, -grad / jnp.maximum(nu, 1.0))
         # exact line search on [0, 1]: the derivative of the model along d is increasing
         xp, xe, xi = model.jvp(lin, d)

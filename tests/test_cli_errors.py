@@ -267,6 +267,26 @@ def test_sweep_out_that_is_a_file_is_refused(capsys, tmp_path):
     assert f"{tmp_path / 'afile'}: is a file, not an output folder" in line
 
 
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        (["--pool", "0"], "--pool must be >= 1, got 0"),
+        (["--coordinator", "127.0.0.1:1234"], "--coordinator, --num-processes and --process-id go"),
+        (["--num-processes", "2", "--process-id", "0"], "go together"),
+        (
+            ["--coordinator", "127.0.0.1:1234", "--num-processes", "2", "--process-id", "2"],
+            "--process-id: 2 is not in 0 ... --num-processes - 1",
+        ),
+        (["--num-processes", "0"], "--num-processes must be >= 1, got 0"),
+    ],
+    ids=["pool 0", "coordinator alone", "no coordinator", "id out of range", "no processes"],
+)
+def test_sweep_process_options_are_checked_before_anything_runs(capsys, tmp_path, options, message):
+    line = run(capsys, "sweep", sweep_file(tmp_path, SWEEP), "--out", tmp_path / "out", *options)
+    assert message in line
+    assert not (tmp_path / "out").exists()
+
+
 # --- bench ------------------------------------------------------------------------------------
 
 
@@ -274,6 +294,8 @@ def test_sweep_out_that_is_a_file_is_refused(capsys, tmp_path):
     "options, message",
     [
         (["search", "--pool", "0"], "--pool must be >= 1, got 0"),
+        (["search", "--pool", "8,16,0"], "--pool must be >= 1, got 0"),
+        (["search", "--pool", "8,x"], "--pool: expected lanes or a comma-separated list"),
         (["search", "--starts", "0"], "--starts must be >= 1, got 0"),
         (["dynamics", "--repeats", "0"], "--repeats must be >= 1, got 0"),
         (["peers", "--solvers", "jaxwalk,foo"], "unknown solver 'foo'"),

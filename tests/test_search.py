@@ -2,7 +2,9 @@
 
 import dataclasses
 import json
+import threading
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -141,6 +143,63 @@ def test_a_pool_of_lanes_solves_every_start(small_problem, small_run):
     assert n_evals.shape == (6,) and bool(failed[5]) and int(n_evals[5]) == 1
     assert np.all(n_evals[:5] > 1) and not failed[:5].any()
     assert np.all(n_evals <= settings.max_evals)
+
+
+class ThreadHosts:
+    """One of two processes of a run played by a thread of this one: `runtime.Hosts`' two
+    exchanges, through a barrier (the real ones are collectives of jax.distributed)."""
+
+    def __init__(self, index, slots, barrier):
+        self.count, self.index, self.main = 2, index, index == 0
+        self.slots, self.barrier = slots, barrier
+
+    def _swap(self, tree, read):
+        self.slots[self.index] = jax.tree.map(np.asarray, tree)
+        self.barrier.wait()
+        out = read(self.slots)
+        self.barrier.wait()  # nobody writes the next exchange before both have read this one
+        return out
+
+    def gather(self, tree):
+        return self._swap(tree, lambda slots: jax.tree.map(lambda *a: np.stack(a), *slots))
+
+    def share(self, tree):
+        return self._swap(tree, lambda slots: slots[0])
+
+
+def test_two_processes_keep_one_book_of_the_lanes(small_problem, small_run):
+    """`run_pool` as two processes of SMALL's 4 lanes each (two threads, `ThreadHosts`): SMALL's
+    4 starts twice over, 8 lanes in all, the first four on process 0, their repeats on process
+    1. Both processes end with every start's result, and each start ends bit for bit as it did
+    in one process (small_run), on either process."""
+    folder, _ = small_run
+    sol = io.read_npz(folder / "solutions.npz")
+    prob, settings = small_problem, search.settings_of(SMALL)
+    _, _, x0 = search.starts_of(prob, 4, SMALL.seed, SMALL.init, "float64", log=lambda s: None)
+    x0 = np.concatenate([x0, x0])
+    slots, barrier = [None, None], threading.Barrier(2, timeout=600)
+    jobs = [search._Given(prob, x0) for _ in range(2)]
+    stats = [None, None]
+
+    def process(i):
+        hosts = ThreadHosts(i, slots, barrier)
+        stats[i] = search.run_pool(
+            [jobs[i]], settings, pool=4, log=lambda s: None, progress=False, hosts=hosts
+        )
+
+    threads = [threading.Thread(target=process, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert [s["lanes"] for s in stats] == [8, 8] and stats[0]["processes"] == 2
+    results = [job.result[0] for job in jobs]
+    for field in ("x", "n_evals", "converged", "lam_in"):
+        a, b = (np.asarray(getattr(r, field)) for r in results)
+        assert a.tobytes() == b.tobytes(), field  # the same book on both processes
+        assert a[:4].tobytes() == a[4:].tobytes(), field  # process 0's starts = process 1's
+    ctrl = np.asarray(prob.ctrl(jnp.asarray(results[0].x[:4], jnp.float64)))
+    assert ctrl.tobytes() == sol["ctrl"].tobytes()  # = one process's
 
 
 def test_every_gait_of_a_layout_runs_the_programs_compiled_for_another(small_problem, small_run):

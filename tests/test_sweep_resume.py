@@ -8,17 +8,20 @@ case's run.json is written, then rerun to completion (the two cases left, in a p
 child uses the session's persistent compilation cache (conftest), and its case is SMALL's in
 every setting that reaches the compiled programs but the number of lanes. The third case, made
 by the rerun in lanes 4-7 of 8, repeats the first, made by the killed process in lanes 0-3 of
-12. Slow (two jax start-ups and two small solves).
+12. Slow (two jax start-ups and two small solves). Then the whole sweep again on two devices,
+and (-m slow) in two processes of two devices: the same bytes.
 """
 
 import dataclasses
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
 
 import jax
+import pytest
 from test_search import SMALL  # tests/ is on sys.path
 
 from jaxwalk import io, records
@@ -56,17 +59,26 @@ def sweep_cmd(toml, out):
     return [sys.executable, "-m", "jaxwalk.cli", "sweep", str(toml), "--out", str(out)]
 
 
-def test_killed_sweep_resumes(tmp_path):
-    toml, out = tmp_path / "tiny.toml", tmp_path / "out"
-    toml.write_text(SWEEP)
-    for case in load_sweep(toml):  # SMALL's programs: the same case but for name and seed
-        assert dataclasses.replace(case, name=SMALL.name, seed=SMALL.seed) == SMALL
-    env = {
+def child_env(**more):
+    return {
         **os.environ,
         "XLA_FLAGS": os.environ["XLA_FLAGS"],  # conftest's: jaxwalk's flags and the user's
         "JAXWALK_CACHE": jax.config.jax_compilation_cache_dir,  # the session's (conftest)
         "PYTHONUNBUFFERED": "1",  # the log shows each stage as it happens
+        **more,
     }
+
+
+@pytest.fixture(scope="module")
+def resumed(tmp_path_factory):
+    """The sweep killed once its first case is written, and rerun to completion: (folder,
+    the first run's run.json times, the rerun's stdout)."""
+    tmp_path = tmp_path_factory.mktemp("resume")
+    toml, out = tmp_path / "tiny.toml", tmp_path / "out"
+    toml.write_text(SWEEP)
+    for case in load_sweep(toml):  # SMALL's programs: the same case but for name and seed
+        assert dataclasses.replace(case, name=SMALL.name, seed=SMALL.seed) == SMALL
+    env = child_env()
     log = tmp_path / "first.log"
     with open(log, "wb") as f:
         child = subprocess.Popen(
@@ -97,21 +109,91 @@ def test_killed_sweep_resumes(tmp_path):
         timeout=TIMEOUT,
     )  # fmt: skip
     assert rerun.returncode == 0, rerun.stdout + rerun.stderr
+    return out, before, rerun.stdout
+
+
+def test_killed_sweep_resumes(resumed):
+    out, before, stdout = resumed
     assert all(records.case_complete(out / name) for name in CASES)
     # a case killed between run.json and its report gets its report on the rerun
     assert all((out / name / "summary.md").is_file() for name in CASES)
     assert all(name in (out / "summary.md").read_text() for name in CASES)  # the sweep's table
     for name, mtime in before.items():
         assert (out / name / "run.json").stat().st_mtime_ns == mtime, f"{name} was rewritten"
-        said = [line for line in rerun.stdout.splitlines() if line.startswith(f"case {name}:")]
-        assert said and said[0].endswith("skipped"), rerun.stdout
+        said = [line for line in stdout.splitlines() if line.startswith(f"case {name}:")]
+        assert said and said[0].endswith("skipped"), stdout
     assert "again" not in before  # made by the rerun, from the same case and seed as seed0
     # ... in another process, in lanes 4-7 of a pool of 8 where seed0 had lanes 0-3 of 12
-    for name in ("solutions.npz", "best.npz"):
-        made, remade = io.read_npz(out / "seed0" / name), io.read_npz(out / "again" / name)
-        assert made.keys() == remade.keys()
-        for key in made:
-            assert made[key].tobytes() == remade[key].tobytes(), f"{name}: {key} differs"
+    assert_same_case(out / "seed0", out / "again")
     first, again = (io.read_json(out / n / "run.json")["summary"] for n in ("seed0", "again"))
     assert first.pop("versions")["machine"] == again.pop("versions")["machine"]
     assert first == again
+
+
+def assert_same_case(made, remade):
+    """The saved starts and best step, byte for byte."""
+    for name in ("solutions.npz", "best.npz"):
+        a, b = io.read_npz(made / name), io.read_npz(remade / name)
+        assert a.keys() == b.keys()
+        for key in a:
+            assert a[key].tobytes() == b[key].tobytes(), f"{remade / name}: {key} differs"
+
+
+@pytest.mark.parametrize(
+    "processes",
+    [
+        1,
+        # Slow: only process 0 writes jax's persistent compilation cache, so process 1
+        # compiles its two programs on every run (about 3 minutes here); run with -m slow.
+        pytest.param(2, marks=pytest.mark.slow),
+    ],
+    ids=["one process", "two processes"],
+)
+def test_devices_and_processes_write_the_files_of_one(resumed, tmp_path, processes):
+    """The same sweep run on two devices (forced host devices) in pools of 4 lanes per device,
+    in one process (8 lanes: seed0's starts on the first device, seed1's on the second, again's
+    in the lanes seed0 leaves) or in two processes on 127.0.0.1 (jax.distributed; 16 lanes,
+    again's on process 1). Every case's files are byte for byte those of the one-device run
+    (the `resumed` folder), written once, by process 0. (The lane book of two processes is
+    also tested without jax.distributed, in test_search.)"""
+    reference, _, _ = resumed
+    toml, out = tmp_path / "tiny.toml", tmp_path / "out"
+    toml.write_text(SWEEP)
+    env = child_env(XLA_FLAGS=os.environ["XLA_FLAGS"] + " --xla_force_host_platform_device_count=2")
+    cmd = [*sweep_cmd(toml, out), "--pool", "4"]
+    if processes > 1:
+        with socket.socket() as s:  # a free port for the coordinator
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        cmd += ["--coordinator", f"127.0.0.1:{port}", "--num-processes", str(processes)]
+    logs = [tmp_path / f"process{i}.log" for i in range(processes)]
+    children = []
+    try:
+        for i, log in enumerate(logs):
+            with open(log, "wb") as f:
+                children.append(
+                    subprocess.Popen(
+                        [*cmd, *(["--process-id", str(i)] if processes > 1 else [])],
+                        stdout=f,
+                        stderr=subprocess.STDOUT,
+                        env=env,
+                        cwd=tmp_path,
+                    )
+                )
+        codes = [child.wait(timeout=TIMEOUT) for child in children]
+    finally:
+        for child in children:
+            if child.poll() is None:
+                child.kill()
+    said = [log.read_text() for log in logs]
+    assert codes == [0] * processes, "\n".join(said)
+    where = "(2 devices in each of 2 processes)" if processes > 1 else "(2 devices)"
+    assert f"solving in {8 * processes} lanes {where}" in said[0], said[0]
+    assert all("wrote" not in text for text in said[1:])  # the others write nothing
+    for name in CASES:
+        assert_same_case(reference / name, out / name)
+        run, ref = (io.read_json(d / name / "run.json")["summary"] for d in (out, reference))
+        machine, ref_machine = run.pop("versions")["machine"], ref.pop("versions")["machine"]
+        assert (machine["processes"], len(machine["devices"])) == (processes, 2 * processes)
+        assert (ref_machine["processes"], len(ref_machine["devices"])) == (1, 1)
+        assert run == ref
