@@ -309,9 +309,11 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
     next unstarted start, of the same job or of the next. Shapes never change (one compile),
     and a start never sees another (each lane is elementwise). Nor does its rounding depend on
     its lane or on the number of lanes: no product mixes lanes (see `problem.nlp_model`'s Gram
-    matrix), so a start ends bit for bit where it ends alone, in any block of at least
-    MIN_LANES lanes (tested across pools of 4, 8, 12; a block of 2 lanes rounds otherwise,
-    measured), which is why no device gets fewer.
+    matrix), so a start of the small test layout ends bit for bit where it ends alone, in any
+    block of at least MIN_LANES lanes (tested across pools of 4, 8, 12, two devices and two
+    processes; a block of 2 lanes rounds otherwise, measured), which is why no device gets
+    fewer. The paper's layout (Np 12, 48 via points) still rounds by the number of lanes
+    (results/bench/pool: the same 16 starts in 4, 8 and 16 lanes end at other points).
 
     ``pool``: lanes per device (at most; fewer where the jobs have fewer starts, but not fewer
     than MIN_LANES). Each device of this process runs its block of lanes (`_blocks`), and with
@@ -331,8 +333,9 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
     ``hosts``: the processes' exchanges (default `runtime.Hosts()`; the tests pass threads).
 
     Returns {"compile_s", "lanes" (all processes'), "devices", "processes", "evaluations_used"
-    (linearisations of the lanes' own starts), "evaluations_computed" (lanes times the trips
-    the batch made: a lane that is done, or idle, still computes in lockstep)}.
+    (linearisations of the lanes' own starts), "evaluations_computed" (per device, its lanes
+    times the trips its block made: a lane that is done, or idle, still computes in lockstep
+    with the others of its block)}.
     """
     hosts = hosts or Hosts()
     problems = [j.problem for j in jobs]
@@ -415,7 +418,9 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
             )
         )
         step, n_evals = now - n_evals, now
-        used, computed = used + int(step.sum()), computed + b * int(step.max(initial=0))
+        # a device's block runs in lockstep until its slowest lane is through; blocks are apart
+        used += int(step.sum())
+        computed += per_device * int(step.reshape(-1, per_device).max(1).sum())
         done = done & active
         if done.any():  # copy results off the devices only when a lane has finished
             blocks = [S.result(state) for _, state in held]

@@ -198,6 +198,9 @@ def test_two_processes_keep_one_book_of_the_lanes(small_problem, small_run):
         a, b = (np.asarray(getattr(r, field)) for r in results)
         assert a.tobytes() == b.tobytes(), field  # the same book on both processes
         assert a[:4].tobytes() == a[4:].tobytes(), field  # process 0's starts = process 1's
+    used = int(np.sum(results[0].n_evals))  # every linearisation of every start, counted once
+    assert [s["evaluations_used"] for s in stats] == [used, used]
+    assert stats[0]["evaluations_computed"] == stats[1]["evaluations_computed"] >= used
     ctrl = np.asarray(prob.ctrl(jnp.asarray(results[0].x[:4], jnp.float64)))
     assert ctrl.tobytes() == sol["ctrl"].tobytes()  # = one process's
 
