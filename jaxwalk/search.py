@@ -186,9 +186,10 @@ def refill(state, fresh, take):
 
 
 # This process's devices each hold a block of the lanes and run the one-device programs above on
-# it: the same compiled arithmetic wherever a block runs, so a start ends bit for bit the same on
-# any device and with any number of devices (in blocks of MIN_LANES or more). The calls are
-# dispatched to every device before any is waited for, so the devices solve at once. (A
+# it: the same compiled arithmetic wherever a block runs, so the device a block lands on, and how
+# many devices there are, change nothing that one device with blocks of that size would not.
+# The calls are dispatched to every device before any is waited for, so the devices solve at
+# once. (A
 # shard_map of the lane axis over the devices, tried first, compiles a partitioned program whose
 # arithmetic is not the one-device program's: 2 forced host devices of 4 lanes each ended the
 # same 8 starts up to 1.1 apart in x after 150 linearisations.)
@@ -402,8 +403,8 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
     bar = Progress(total, settings.max_evals) if progress and hosts.main else None
     paid = False  # the first job to finish carries the compile time
     used = computed = 0
+    n_evals = hosts.gather(_host(held, lambda h: h[1].n_evals)).reshape(b)  # then kept here
     while not all(finished):
-        n_evals = hosts.gather(_host(held, lambda h: h[1].n_evals)).reshape(b)
         active = lane_job >= 0
         until = np.where(active, n_evals + CHUNK_EVALS, n_evals).astype(np.int32)
         held = [  # every device's call dispatched before any is waited for
@@ -452,7 +453,7 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
                 refill(h, (new_lanes, start_all(new_lanes, x0, settings)), t)
                 for h, (new_lanes, x0), t in zip(held, fresh(picks), _blocks(take[mine], devices))
             ]
-            now = np.where(take, 0, now)  # a new start has made no linearisation yet
+            n_evals = now = np.where(take, 0, now)  # a new start has made no linearisation yet
         if bar is not None:
             shown, running = evals.copy(), lane_job >= 0  # finished starts, then running ones
             shown[offsets[lane_job[running]] + lane_start[running]] = now[running]
