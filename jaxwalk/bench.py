@@ -664,8 +664,10 @@ def bench_trip(config: str = "sweeps/paper.toml", lanes: int = 64, repeats: int 
     """Each piece of one loop trip of the batched solver, jitted alone over `lanes` starts of the
     sweep file's first case (its dtype): the linearisation, one Gram matrix, a Jacobian-vector
     product, its transpose, the Cholesky, the linearised model's minimisation (`model_step`,
-    `model_iters` Newton iterations) and 5 whole trips (`solver.resume`). Medians of `repeats`
-    runs after one warm-up, seconds per batch and per lane; writes `out` (JSON) if given."""
+    `model_iters` Newton iterations) and 5 whole trips (`solver.resume`), as one vmap of the
+    lanes and with the lanes one by one (`jax.lax.map`, what the search does on CPU). Medians of
+    `repeats` runs after one warm-up, seconds per batch and per lane; writes `out` (JSON) if
+    given."""
     import dataclasses
 
     from jaxwalk import problem as P
@@ -704,6 +706,11 @@ def bench_trip(config: str = "sweeps/paper.toml", lanes: int = 64, repeats: int 
         "model_step": (jax.vmap(step), (lin, st.b, st.lam_eq, st.lam_in, mu, nu)),
         f"trips_{trips}": (
             jax.vmap(lambda s, u: S.resume(model, s, u, settings)),
+            (st, st.n_evals + trips),
+        ),
+        # the same trips with the lanes one after the other, as `search.resume_all` on CPU
+        f"trips_{trips}_one_by_one": (
+            lambda s, u: jax.lax.map(lambda a: S.resume(model, *a, settings), (s, u)),
             (st, st.n_evals + trips),
         ),
     }

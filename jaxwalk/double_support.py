@@ -216,6 +216,14 @@ def _split_qp(a_eq, b_eq, t_aff, t_lin, tau_scale, rots, bounds, fz_max, fz_scal
         out.append(fz_max - (rots[1].T @ w[6:9])[2])  # the unloaded foot (right)
         return np.array(out)
 
+    if fz_max <= 0.0:  # the right foot carries nothing: the left foot's wrench is the total
+        # (the one feasible point; SLSQP may call such a degenerate set "incompatible", as it
+        # did on an AMD EPYC at the ends of the shift)
+        w = np.zeros(12)
+        w[:6] = np.linalg.solve(a_eq[:, :6], b_eq)
+        violation = max(0.0, -inequalities(w).min()) / fz_scale
+        return w, violation < 1e-7, f"the left foot alone, violation {violation:.1e} of the weight"
+
     # Solved in units of the weight (forces) and the weight times 0.1 m (torques), so that
     # every variable and constraint is of order one.
     unit = np.tile(np.r_[np.full(3, fz_scale), np.full(3, 0.1 * fz_scale)], 2)
@@ -236,11 +244,7 @@ def _split_qp(a_eq, b_eq, t_aff, t_lin, tau_scale, rots, bounds, fz_max, fz_scal
         options={"maxiter": 1000, "ftol": 1e-15},
     )
     w = unit * sol.x
-    if fz_max <= 0.0:  # the right foot carries nothing: the left foot's wrench is the total
-        w[6:] = 0.0
-        w[:6] = np.linalg.solve(a_eq[:, :6], b_eq)
-    else:  # SLSQP holds the equalities to about 1e-8: projected onto them exactly
-        w -= np.linalg.lstsq(a_eq, a_eq @ w - b_eq, rcond=None)[0]
+    w -= np.linalg.lstsq(a_eq, a_eq @ w - b_eq, rcond=None)[0]  # SLSQP holds them to ~1e-8
     violation = max(0.0, -inequalities(w).min()) / fz_scale
     # SLSQP's "positive directional derivative in the line search" (8) is the optimum to its
     # precision where the point is feasible.

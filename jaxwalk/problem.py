@@ -636,7 +636,8 @@ def surrogate_cost(problem: Problem, power):
     (P + sqrt(P^2 + eps^2)) / 2 over the via points, divided by COST_SCALE."""
     sp_ = 0.5 * (power + jnp.sqrt(power * power + POWER_SMOOTHING**2))
     w = jnp.asarray(_trapezoid(problem.via_t) / COST_SCALE, power.dtype)
-    return jnp.einsum("...kj,k->...", sp_, w)
+    # a sum, not a product with the constant w: under vmap that would round by lane position
+    return jnp.sum(sp_ * w.reshape((1,) * (sp_.ndim - 2) + (-1, 1)), axis=(-2, -1))
 
 
 EQ_GROUPS = tuple(g for g in GROUPS if GROUPS[g][0] == "eq")
@@ -872,6 +873,7 @@ def _layout(problem: Problem):
              range(n_seg)]  # fmt: skip
     # full control points (12 * Np) -> free parameters: ctrl = T x with T a signed selection
     t = np.stack([np.asarray(problem.ctrl_linear(e)).reshape(-1) for e in eye], -1)  # (12 Np, n)
+    selection = _signed_selection(t)
     return {
         "n_rows": n_rows,
         "eq_pos": eq_pos,
@@ -882,8 +884,34 @@ def _layout(problem: Problem):
         "state_map": state_map,
         "local": local.transpose(1, 0, 2),  # (K, 3, 4)
         "spans": spans,
-        "ctrl_map": t,
+        "seg": seg,
+        **selection,
     }
+
+
+def _signed_selection(t: np.ndarray) -> dict:
+    """T (12 Np, n), the map x -> control points, as index arrays: every row of T is zero or
+    +-1 at one column (a control point is a free parameter, its mirror copy or a fixed value),
+    so T x and T^T u are gathers and sums of a fixed number of terms. (As matrix products with
+    the constant T, the lanes of a vmap would be one product whose rounding depends on a lane's
+    position in it.)
+
+    Returns ctrl_src, ctrl_sign (12 Np,): (T x)_r = ctrl_sign_r x[ctrl_src_r]; free_rows,
+    free_sign (n, C): (T^T u)_j = sum_c free_sign_jc u[free_rows_jc], C the most rows of one
+    column (unused slots have sign 0)."""
+    nonzero = t != 0
+    if not (np.isin(t, (-1.0, 0.0, 1.0)).all() and (nonzero.sum(1) <= 1).all()):
+        raise ValueError("the control-point map is not a signed selection")
+    ctrl_src = np.argmax(nonzero, 1)
+    ctrl_sign = t[np.arange(len(t)), ctrl_src]
+    n_copies = max(int(nonzero.sum(0).max()), 1)
+    free_rows = np.zeros((t.shape[1], n_copies), int)
+    free_sign = np.zeros((t.shape[1], n_copies))
+    for j in range(t.shape[1]):
+        rows = np.flatnonzero(nonzero[:, j])
+        free_rows[j, : len(rows)], free_sign[j, : len(rows)] = rows, t[rows, j]
+    return {"ctrl_src": ctrl_src, "ctrl_sign": ctrl_sign, "free_rows": free_rows,
+            "free_sign": free_sign}  # fmt: skip
 
 
 def nlp_model(problem: Problem):
@@ -901,8 +929,33 @@ def nlp_model(problem: Problem):
     # x -> via-point states is diag(s36) times the unit map (applied to vectors, never formed)
     scale = spline.time_scale(npc, problem.gait.step_time)
 
-    def s36(dtype):
-        return jnp.repeat(jnp.asarray(scale, dtype), 12)[None, :]  # (1, 36)
+    seg, n_seg = lay["seg"], npc - 3
+    window = seg[:, None] + np.arange(4)[None, :]  # (K, 4) control points of each via point
+
+    # Every product with a constant of the layout is written as gathers and elementwise sums
+    # of a fixed number of terms, never as a matrix product: under vmap the lanes of a product
+    # with a constant are one matrix multiplication, whose blocking (and so a lane's rounding)
+    # depends on the number of lanes (measured on the paper layout: 2e-5 in the first step
+    # between pools of 4 and 8 lanes, then other minima).
+    def local_basis(dtype):  # (K, 3, 4): the via points' B-spline weights, in the gait's time
+        return jnp.asarray(lay["local"], dtype) * jnp.asarray(scale, dtype)[None, :, None]
+
+    def ctrl_of(s):  # T s as (12, Np)
+        return (jnp.asarray(lay["ctrl_sign"], s.dtype) * s[lay["ctrl_src"]]).reshape(12, npc)
+
+    def free_of(u):  # T^T u, u (12 Np, ...) -> (n, ...)
+        sign = jnp.asarray(lay["free_sign"], u.dtype)
+        extra = (None,) * (u.ndim - 1)
+        terms = [sign[(slice(None), c, *extra)] * u[lay["free_rows"][:, c]] for c in
+                 range(sign.shape[1])]  # fmt: skip
+        return sum(terms[1:], terms[0])
+
+    def to_ctrl(c):  # (K, ..., 4) per via point and window slot -> (..., Np), summed by segment
+        per_seg = jnp.stack([c[a:b].sum(0) for a, b in lay["spans"]])  # (n_seg, ..., 4)
+        widths = [(0, 0)] * (per_seg.ndim - 2)
+        return sum(
+            jnp.pad(per_seg[i], (*widths, (i, npc - 4 - i))) for i in range(n_seg)
+        )
 
     def pad(w_cost, w_eq, w_in):  # flat weights -> (K, R)
         flat = jnp.concatenate([w_eq, w_in, jnp.zeros((1,), w_eq.dtype)])
@@ -932,19 +985,24 @@ def nlp_model(problem: Problem):
         return surrogate_cost(problem, power), d1, d2
 
     def jvp(lin, s):
-        ds = (jnp.asarray(lay["state_map"], s.dtype) @ s) * s36(s.dtype)  # (K, 36)
+        win = ctrl_of(s)[:, window].transpose(1, 0, 2)  # (K, 12, 4)
+        bl = local_basis(s.dtype)
+        ds = sum(bl[:, :, None, i] * win[:, None, :, i] for i in range(4))  # (K, 3, 12)
+        ds = ds.reshape(n_via, 36)
         rows = jnp.einsum("krd,kd->kr", lin.jac, ds)
         flat = rows.reshape(-1)
         return rows[:, -12:], flat[lay["eq_pos"]], flat[lay["in_pos"]]
 
     def vjp(lin, w_cost, w_eq, w_in):
-        gs = jnp.einsum("krd,kr->kd", lin.jac, pad(w_cost, w_eq, w_in))
-        return jnp.einsum("kdn,kd->n", jnp.asarray(lay["state_map"], gs.dtype), gs * s36(gs.dtype))
+        gs = jnp.einsum("krd,kr->kd", lin.jac, pad(w_cost, w_eq, w_in)).reshape(n_via, 3, 12)
+        bl = local_basis(gs.dtype)
+        c = sum(bl[:, d, None, :] * gs[:, d, :, None] for d in range(3))  # (K, 12, 4)
+        return free_of(to_ctrl(c).reshape(-1))
 
     def gram(lin, d_cost, d_eq, d_in):
         d = pad(d_cost, d_eq, d_in)
         hs = jnp.einsum("kra,kr,krb->kab", lin.jac, d, lin.jac)  # (K, 36, 36)
-        bl = jnp.asarray(lay["local"], hs.dtype) * jnp.asarray(scale, hs.dtype)[None, :, None]
+        bl = local_basis(hs.dtype)
         # the local 48 x 48 block of every via point, L^T hs L with L = kron(bl_k, I_12); as
         # broadcast products (contractions over 3 are too small for matrix multiplication)
         h5 = hs.reshape(n_via, 3, 12, 3, 12)
@@ -957,8 +1015,8 @@ def nlp_model(problem: Problem):
         full = 0.0
         for i in range(npc - 3):  # segment i spans control points i .. i + 3
             full = full + jnp.pad(seg[i], ((0, 0), (i, npc - 4 - i), (0, 0), (i, npc - 4 - i)))
-        t = jnp.asarray(lay["ctrl_map"], hs.dtype)  # (12 Np, n)
-        return t.T @ full.reshape(12 * npc, 12 * npc) @ t
+        rows = free_of(full.reshape(12 * npc, 12 * npc))  # T^T full, (n, 12 Np)
+        return free_of(rows.T).T  # T^T full T
 
     return Model(linearize, phi, jvp, vjp, gram)
 

@@ -163,12 +163,29 @@ def start_all(lanes, x0, settings):
 
 @functools.partial(jax.jit, static_argnames=("settings",))
 def resume_all(lanes, state, until, settings):
-    """Run every lane until it is done or has used until[i] linearisations (until: (B,))."""
+    """Run every lane until it is done or has used until[i] linearisations (until: (B,)).
+
+    On CPU the lanes run one after the other (`jax.lax.map`), each in its own loop: every lane
+    runs the same compiled program of one start, so a start's arithmetic is the same in any lane
+    of any pool on any device, and a lane that is done computes nothing while the others go on.
+    Under vmap the lanes of one program are rounded together (XLA's vectorised loops, blocked
+    matrix products and fused multiply-adds depend on the batch shape: the paper layout's first
+    step differed by 2e-5 between pools of 4 and 8 lanes, and its starts ended in other minima)
+    and run in lockstep until the slowest is through; per lane and linearisation it was no
+    faster here (25 ms against 24 ms, 16 lanes). Elsewhere (GPU) one vmap, whose width is what
+    the device is for."""
 
     def one(p, st, u):
         return S.resume(_model(p, st.x.dtype), st, u, settings)
 
-    return jax.vmap(one)(lanes, state, until)
+    if lanes_in_lockstep():
+        return jax.vmap(one)(lanes, state, until)
+    return jax.lax.map(lambda a: one(*a), (lanes, state, until))
+
+
+def lanes_in_lockstep() -> bool:
+    """Whether `resume_all` runs a block's lanes as one vmap (GPU) rather than one by one."""
+    return jax.default_backend() != "cpu"
 
 
 def _model(problem, dtype):
@@ -213,7 +230,9 @@ def _host(blocks, field) -> np.ndarray:
 
 CHUNK_EVALS = 40  # evaluations per start between progress reports (and lane refills)
 POOL = 64  # lanes per device of the batched solve: a lane whose start is done takes the next start
-MIN_LANES = 4  # no device gets fewer: a start rounds the same in any block of 4 lanes or more
+# no device gets fewer: as one vmap (GPU), a block of 2 lanes rounded otherwise than blocks of 4
+# or more (measured on CPU, when its lanes were a vmap too; now each runs alone there)
+MIN_LANES = 4
 
 
 class Progress:
@@ -308,13 +327,11 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
     (median 550): rather than carry finished starts to the end, every CHUNK_EVALS
     linearisations the lanes whose start is done (certified, failed or out of budget) take the
     next unstarted start, of the same job or of the next. Shapes never change (one compile),
-    and a start never sees another (each lane is elementwise). Nor does its rounding depend on
-    its lane or on the number of lanes: no product mixes lanes (see `problem.nlp_model`'s Gram
-    matrix), so a start of the small test layout ends bit for bit where it ends alone, in any
-    block of at least MIN_LANES lanes (tested across pools of 4, 8, 12, two devices and two
-    processes; a block of 2 lanes rounds otherwise, measured), which is why no device gets
-    fewer. The paper's layout (Np 12, 48 via points) still rounds by the number of lanes
-    (results/bench/pool: the same 16 starts in 4, 8 and 16 lanes end at other points).
+    and a start never sees another (each lane is elementwise). On CPU nor does its rounding
+    depend on its lane or on the number of lanes: each lane runs the one-start program on its
+    own (`resume_all`), so a start ends bit for bit the same in any lane of any pool, on any
+    device, in any process (tested on the small layout across pools of 4, 8 and 12, two devices
+    and two processes; results/bench/pool for the paper's). On GPU the lanes are one vmap.
 
     ``pool``: lanes per device (at most; fewer where the jobs have fewer starts, but not fewer
     than MIN_LANES). Each device of this process runs its block of lanes (`_blocks`), and with
@@ -334,9 +351,9 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
     ``hosts``: the processes' exchanges (default `runtime.Hosts()`; the tests pass threads).
 
     Returns {"compile_s", "lanes" (all processes'), "devices", "processes", "evaluations_used"
-    (linearisations of the lanes' own starts), "evaluations_computed" (per device, its lanes
-    times the trips its block made: a lane that is done, or idle, still computes in lockstep
-    with the others of its block)}.
+    (linearisations of the lanes' own starts), "evaluations_computed" (on CPU the same: a lane
+    that is done or idle computes nothing; on GPU, per device, its lanes times the trips its
+    block made, as a vmapped block runs in lockstep until its slowest lane is through)}.
     """
     hosts = hosts or Hosts()
     problems = [j.problem for j in jobs]
@@ -419,9 +436,11 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
             )
         )
         step, n_evals = now - n_evals, now
-        # a device's block runs in lockstep until its slowest lane is through; blocks are apart
         used += int(step.sum())
-        computed += per_device * int(step.reshape(-1, per_device).max(1).sum())
+        if lanes_in_lockstep():  # a device's block runs until its slowest lane is through
+            computed += per_device * int(step.reshape(-1, per_device).max(1).sum())
+        else:
+            computed += int(step.sum())
         done = done & active
         if done.any():  # copy results off the devices only when a lane has finished
             blocks = [S.result(state) for _, state in held]

@@ -12,9 +12,9 @@ from jaxwalk.config import CaseConfig
 
 
 def _points(problem, n, seed=0):
-    from jaxwalk.guess import initial_guesses
+    from jaxwalk.search import initial_guesses  # jitted: traced once, not op by op
 
-    ctrl, _ = initial_guesses(problem, jax.random.PRNGKey(seed), n, "arc", jnp.float64)
+    ctrl, _ = initial_guesses(problem, jax.random.PRNGKey(seed), n, "arc", "float64")
     rng = np.random.default_rng(seed)
     return np.asarray(problem.x_of(ctrl)) + 0.05 * rng.standard_normal((n, problem.n_free))
 

@@ -107,9 +107,9 @@ def test_knee_range_override(biped):
 
 
 def _random_points(problem, n, seed=0):
-    from jaxwalk.guess import initial_guesses
+    from jaxwalk.search import initial_guesses  # jitted: traced once, not op by op
 
-    ctrl, _ = initial_guesses(problem, jax.random.PRNGKey(seed), n, "arc", jnp.float64)
+    ctrl, _ = initial_guesses(problem, jax.random.PRNGKey(seed), n, "arc", "float64")
     rng = np.random.default_rng(seed)
     return problem.x_of(ctrl) + 0.05 * rng.standard_normal((n, problem.n_free))
 
@@ -205,36 +205,49 @@ def test_gradient_matches_finite_differences(nlp_problem):
 
 @pytest.mark.parametrize("nlp_problem", ["paper", "free_ends"], indirect=True)
 def test_structured_model_matches_dense(nlp_problem):
-    """nlp_model (state-space products) equals the dense Jacobian model on every product (the
-    fixed step with both ends free has the one non-contiguous row layout, the swing pose at
-    t = 0 and t_f; given_end's layout is contiguous, as the paper's; its compile costs 2 min)."""
-    from jaxwalk.solver import dense_model
-
+    """nlp_model's products (formed in state space: local B-spline weights, the control points'
+    signed selection, per-segment sums) equal the products of the dense Jacobian J (n columns)
+    that `certify` uses (`problem.nlp_jacobian`, itself checked against forward mode and finite
+    differences above). The fixed step with both ends free has the one non-contiguous row
+    layout, the swing pose at t = 0 and t_f; given_end's layout is contiguous, as the paper's."""
     x = _random_points(nlp_problem, 1, seed=3)[0]
-    model, dense = P.nlp_model(nlp_problem), dense_model(P.nlp(nlp_problem))
-    shapes = jax.eval_shape(model.linearize, x)
+    model = P.nlp_model(nlp_problem)
+    _, _, _, grad_f, j_eq, j_in = (np.asarray(a) for a in certify.jacobian(nlp_problem)(x))
     rng = np.random.default_rng(1)
-    w_eq = rng.standard_normal(shapes.c_eq.shape)
-    w_in = rng.uniform(0, 1, shapes.c_in.shape) * (rng.uniform(size=shapes.c_in.shape) > 0.8)
+    w_eq = rng.standard_normal(len(j_eq))
+    w_in = rng.uniform(0, 1, len(j_in)) * (rng.uniform(size=len(j_in)) > 0.8)
     s = rng.standard_normal(x.shape)
+    g_eq, g_in = np.full(len(j_eq), 2.0), 3.0 * (w_in > 0)
 
     @jax.jit  # one program for every product: one compile
-    def products(x, w_eq, w_in, s):
-        lin, dl = model.linearize(x), dense.linearize(x)
+    def products(x, w_eq, w_in, s, g_eq, g_in):
+        lin = model.linearize(x)
         _, d1, _ = model.phi(lin.power)
         dp, de, di = model.jvp(lin, s)
         zero = jnp.zeros_like(lin.power)
-        g_eq, g_in = 2.0 * jnp.ones_like(lin.c_eq), 3.0 * (w_in > 0)
-        return {
-            "vjp": (model.vjp(lin, d1, w_eq, w_in), dense.vjp(dl, 1.0, w_eq, w_in)),
-            "jvp_eq": (de, dense.jvp(dl, s)[1]),
-            "jvp_in": (di, dense.jvp(dl, s)[2]),
-            "jvp_f": (jnp.sum(d1 * dp), dense.jvp(dl, s)[0]),
-            "gram": (model.gram(lin, zero, g_eq, g_in), dense.gram(dl, 0.0, g_eq, g_in)),
+        return {  # grad f = dP^T phi'(P): the cost's part of the products
+            "vjp": model.vjp(lin, d1, w_eq, w_in),
+            "jvp_eq": de,
+            "jvp_in": di,
+            "jvp_f": jnp.sum(d1 * dp),
+            "gram": model.gram(lin, zero, g_eq, g_in),
         }
 
-    out = products(x, w_eq, w_in, s)
-    tol = {"vjp": 1e-9, "jvp_eq": 1e-9, "jvp_in": 1e-8, "jvp_f": 0.0}
-    for k, (mine, ref) in out.items():
-        atol = 1e-6 * float(jnp.abs(ref).max()) if k == "gram" else tol[k]
-        np.testing.assert_allclose(mine, ref, rtol=1e-9, atol=atol, err_msg=k)
+    out = products(x, w_eq, w_in, s, g_eq, g_in)
+    ref = {
+        "vjp": grad_f + j_eq.T @ w_eq + j_in.T @ w_in,
+        "jvp_eq": j_eq @ s,
+        "jvp_in": j_in @ s,
+        "jvp_f": grad_f @ s,
+        "gram": j_eq.T @ (g_eq[:, None] * j_eq) + j_in.T @ (g_in[:, None] * j_in),
+    }
+    a_eq, a_in, a_f = np.abs(j_eq), np.abs(j_in), np.abs(grad_f)
+    size = {  # the same sums of absolute values: what the rounding scales with
+        "vjp": a_f + a_eq.T @ np.abs(w_eq) + a_in.T @ w_in,
+        "jvp_eq": a_eq @ np.abs(s),
+        "jvp_in": a_in @ np.abs(s),
+        "jvp_f": a_f @ np.abs(s),
+        "gram": a_eq.T @ (g_eq[:, None] * a_eq) + a_in.T @ (g_in[:, None] * a_in),
+    }
+    for k, mine in out.items():
+        np.testing.assert_array_less(np.abs(np.asarray(mine) - ref[k]), 1e-12 * size[k] + 1e-300)

@@ -4,12 +4,13 @@ whatever pool they are solved in.
 
 Runs the real CLI in a child process on a small 3-case sweep (seeds 3, 1 and 3 again of
 `test_search`'s SMALL case), whose cases share one pool of 12 lanes: kill -9 once the first
-case's run.json is written, then rerun to completion (the two cases left, in a pool of 8). The
-child uses the session's persistent compilation cache (conftest), and its case is SMALL's in
-every setting that reaches the compiled programs but the number of lanes. The third case, made
-by the rerun in lanes 4-7 of 8, repeats the first, made by the killed process in lanes 0-3 of
-12. Slow (two jax start-ups and two small solves). Then the whole sweep again on two devices,
-and (-m slow) in two processes of two devices: the same bytes.
+case's run.json is written, then rerun to completion on two devices (forced host devices, 4
+lanes each: the two cases left in 8 lanes). The first child uses the session's persistent
+compilation cache (conftest), and its case is SMALL's in every setting that reaches the
+compiled programs but the number of lanes. The third case, made by the rerun on the second
+device, repeats the first, made by the killed process in lanes 0-3 of 12 on one device: the
+same bytes. Slow (two jax start-ups, two small solves, the two-device programs compile). Then
+(-m slow) the whole sweep in two processes of two devices: the same bytes again.
 """
 
 import dataclasses
@@ -69,10 +70,16 @@ def child_env(**more):
     }
 
 
+def two_devices():
+    """The environment of a child process with two (forced) host devices."""
+    flags = os.environ["XLA_FLAGS"] + " --xla_force_host_platform_device_count=2"
+    return child_env(XLA_FLAGS=flags)
+
+
 @pytest.fixture(scope="module")
 def resumed(tmp_path_factory):
-    """The sweep killed once its first case is written, and rerun to completion: (folder,
-    the first run's run.json times, the rerun's stdout)."""
+    """The sweep killed once its first case is written, and rerun to completion on two devices:
+    (folder, the first run's run.json times, the rerun's stdout)."""
     tmp_path = tmp_path_factory.mktemp("resume")
     toml, out = tmp_path / "tiny.toml", tmp_path / "out"
     toml.write_text(SWEEP)
@@ -105,8 +112,8 @@ def resumed(tmp_path_factory):
     assert len(before) < len(CASES), "the sweep finished before it was killed: nothing to test"
 
     rerun = subprocess.run(
-        sweep_cmd(toml, out), capture_output=True, text=True, env=env, cwd=tmp_path,
-        timeout=TIMEOUT,
+        [*sweep_cmd(toml, out), "--pool", "4"], capture_output=True, text=True,
+        env=two_devices(), cwd=tmp_path, timeout=TIMEOUT,
     )  # fmt: skip
     assert rerun.returncode == 0, rerun.stdout + rerun.stderr
     return out, before, rerun.stdout
@@ -123,10 +130,15 @@ def test_killed_sweep_resumes(resumed):
         said = [line for line in stdout.splitlines() if line.startswith(f"case {name}:")]
         assert said and said[0].endswith("skipped"), stdout
     assert "again" not in before  # made by the rerun, from the same case and seed as seed0
-    # ... in another process, in lanes 4-7 of a pool of 8 where seed0 had lanes 0-3 of 12
+    # ... in another process, on the second of two devices (lanes 4-7 of 8), where seed0 had
+    # lanes 0-3 of 12 on one device
+    assert "solving in 8 lanes (2 devices)" in stdout, stdout
     assert_same_case(out / "seed0", out / "again")
     first, again = (io.read_json(out / n / "run.json")["summary"] for n in ("seed0", "again"))
-    assert first.pop("versions")["machine"] == again.pop("versions")["machine"]
+    machine, again_machine = first.pop("versions")["machine"], again.pop("versions")["machine"]
+    assert (len(machine["devices"]), len(again_machine["devices"])) == (1, 2)
+    unlike = {"devices": None, "xla_flags": None}  # the rerun's: 2 devices, forced by a flag
+    assert {**machine, **unlike} == {**again_machine, **unlike}
     assert first == again
 
 
@@ -139,33 +151,23 @@ def assert_same_case(made, remade):
             assert a[key].tobytes() == b[key].tobytes(), f"{remade / name}: {key} differs"
 
 
-@pytest.mark.parametrize(
-    "processes",
-    [
-        1,
-        # Slow: only process 0 writes jax's persistent compilation cache, so process 1
-        # compiles its two programs on every run (about 3 minutes here); run with -m slow.
-        pytest.param(2, marks=pytest.mark.slow),
-    ],
-    ids=["one process", "two processes"],
-)
-def test_devices_and_processes_write_the_files_of_one(resumed, tmp_path, processes):
-    """The same sweep run on two devices (forced host devices) in pools of 4 lanes per device,
-    in one process (8 lanes: seed0's starts on the first device, seed1's on the second, again's
-    in the lanes seed0 leaves) or in two processes on 127.0.0.1 (jax.distributed; 16 lanes,
-    again's on process 1). Every case's files are byte for byte those of the one-device run
-    (the `resumed` folder), written once, by process 0. (The lane book of two processes is
-    also tested without jax.distributed, in test_search.)"""
+# Slow: only process 0 writes jax's persistent compilation cache, so process 1 compiles its
+# programs on every run (about 3 minutes here); run with -m slow.
+@pytest.mark.slow
+def test_two_processes_write_the_files_of_one(resumed, tmp_path):
+    """The same sweep run in two processes of two devices each on 127.0.0.1 (jax.distributed;
+    pools of 4 lanes per device, 16 lanes, again's on process 1). Every case's files are byte
+    for byte those of the `resumed` folder, written once, by process 0. (The lane book of two
+    processes is also tested without jax.distributed, in test_search.)"""
     reference, _, _ = resumed
     toml, out = tmp_path / "tiny.toml", tmp_path / "out"
     toml.write_text(SWEEP)
-    env = child_env(XLA_FLAGS=os.environ["XLA_FLAGS"] + " --xla_force_host_platform_device_count=2")
-    cmd = [*sweep_cmd(toml, out), "--pool", "4"]
-    if processes > 1:
-        with socket.socket() as s:  # a free port for the coordinator
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        cmd += ["--coordinator", f"127.0.0.1:{port}", "--num-processes", str(processes)]
+    env, processes = two_devices(), 2
+    with socket.socket() as s:  # a free port for the coordinator
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cmd = [*sweep_cmd(toml, out), "--pool", "4", "--coordinator", f"127.0.0.1:{port}"]
+    cmd += ["--num-processes", str(processes)]
     logs = [tmp_path / f"process{i}.log" for i in range(processes)]
     children = []
     try:
@@ -173,7 +175,7 @@ def test_devices_and_processes_write_the_files_of_one(resumed, tmp_path, process
             with open(log, "wb") as f:
                 children.append(
                     subprocess.Popen(
-                        [*cmd, *(["--process-id", str(i)] if processes > 1 else [])],
+                        [*cmd, "--process-id", str(i)],
                         stdout=f,
                         stderr=subprocess.STDOUT,
                         env=env,
@@ -187,13 +189,12 @@ def test_devices_and_processes_write_the_files_of_one(resumed, tmp_path, process
                 child.kill()
     said = [log.read_text() for log in logs]
     assert codes == [0] * processes, "\n".join(said)
-    where = "(2 devices in each of 2 processes)" if processes > 1 else "(2 devices)"
-    assert f"solving in {8 * processes} lanes {where}" in said[0], said[0]
+    assert "solving in 16 lanes (2 devices in each of 2 processes)" in said[0], said[0]
     assert all("wrote" not in text for text in said[1:])  # the others write nothing
     for name in CASES:
         assert_same_case(reference / name, out / name)
         run, ref = (io.read_json(d / name / "run.json")["summary"] for d in (out, reference))
         machine, ref_machine = run.pop("versions")["machine"], ref.pop("versions")["machine"]
         assert (machine["processes"], len(machine["devices"])) == (processes, 2 * processes)
-        assert (ref_machine["processes"], len(ref_machine["devices"])) == (1, 1)
+        assert ref_machine["processes"] == 1
         assert run == ref
