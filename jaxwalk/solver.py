@@ -296,7 +296,7 @@ def _cholesky_solve(h, g):
 # fan a batch out into the intra-op thread pool they are themselves running on and wait for it,
 # so with as many CPU devices as pool threads (2 forced host devices on 2 cores) every thread
 # waits and the solve deadlocks (seen in jaxlib 0.10.2). It costs nothing measurable here: the
-# Cholesky is 0.05 ms of a lane's ~100 ms loop trip (results/bench/trip.json). Elsewhere (GPU)
+# Cholesky is 0.06 ms of a lane's ~17 ms loop trip (results/bench/trip.json). Elsewhere (GPU)
 # the batched kernel.
 _cholesky_solve_lanewise = jax.custom_batching.sequential_vmap(_cholesky_solve)
 

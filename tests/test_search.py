@@ -111,22 +111,20 @@ def test_files_follow_the_contract_and_a_rerun_skips(small_run, capsys):
 
 
 def test_a_diverging_start_does_not_disturb_the_others(small_problem, small_run):
-    # the search's own problem, settings and batch size: its compiled programs are reused
+    """SMALL's starts again in the search's own pool of 4 lanes (its programs), start 1 made
+    NaN: it fails on its first evaluation, and the others end bit for bit where the search
+    ended them."""
     prob = small_problem
-    ctrl, _ = search.initial_guesses(prob, search.jax.random.PRNGKey(0), 4, "arc", "float64")
-    x0 = prob.x_of(ctrl)
+    key = search.jax.random.PRNGKey(SMALL.seed)
+    ctrl, _ = search.initial_guesses(prob, key, SMALL.n_starts, SMALL.init, "float64")
+    x0 = prob.x_of(ctrl).at[1].set(jnp.nan)
     settings = search.settings_of(SMALL)
-
-    lanes = search.lanes_of([prob], np.zeros(4, int))
-
-    def solve(x0):
-        state = search.start_all(lanes, x0, settings)
-        return search.resume_all(lanes, state, jnp.full((4,), 6, jnp.int32), settings)
-
-    clean, poisoned = solve(x0), solve(x0.at[1].set(jnp.nan))
-    assert bool(poisoned.failed[1]) and not bool(clean.failed[1])
-    for i in (0, 2):
-        np.testing.assert_array_equal(np.asarray(poisoned.x[i]), np.asarray(clean.x[i]))
+    res, _, _ = search.solve_pool(prob, x0, settings, pool=4, log=lambda s: None, progress=False)
+    assert bool(res.failed[1]) and int(res.n_evals[1]) == 1
+    sol = io.read_npz(small_run[0] / "solutions.npz")
+    assert not sol["failed"].any()
+    for i in (0, 2, 3):
+        assert np.asarray(prob.ctrl(res.x[i])).tobytes() == sol["ctrl"][i].tobytes(), i
 
 
 def test_a_pool_of_lanes_solves_every_start(small_problem, small_run):
