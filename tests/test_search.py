@@ -198,7 +198,11 @@ def test_two_processes_keep_one_book_of_the_lanes(small_problem, small_run):
         assert a[:4].tobytes() == a[4:].tobytes(), field  # process 0's starts = process 1's
     used = int(np.sum(results[0].n_evals))  # every linearisation of every start, counted once
     assert [s["evaluations_used"] for s in stats] == [used, used]
-    assert stats[0]["evaluations_computed"] == stats[1]["evaluations_computed"] >= used
+    computed = [s["evaluations_computed"] for s in stats]
+    if search.lanes_in_lockstep():  # one vmap per device: lanes wait for the slowest
+        assert computed[0] == computed[1] >= used
+    else:  # on CPU each lane runs alone: a lane that is done computes nothing
+        assert computed == [used, used]
     ctrl = np.asarray(prob.ctrl(jnp.asarray(results[0].x[:4], jnp.float64)))
     assert ctrl.tobytes() == sol["ctrl"].tobytes()  # = one process's
 
