@@ -856,14 +856,6 @@ def _layout(problem: Problem):
     gather = np.full(n_via * n_rows, len(eq_pos) + len(in_pos))
     gather[eq_pos] = np.arange(len(eq_pos))
     gather[in_pos] = len(eq_pos) + np.arange(len(in_pos))
-    # x -> states (K, 36, n), linear
-    eye = np.eye(nf)
-
-    def linear_states(e):  # the linear part of via_states (all of it for the periodic step)
-        return spline.evaluate(problem.ctrl_linear(e), problem.via_basis)
-
-    cols = [np.concatenate([np.asarray(a) for a in linear_states(e)], -1) for e in eye]
-    state_map = np.stack(cols, -1)  # (K, 36, n)
     # local structure: via point k touches control points seg_k .. seg_k + 3 of every joint
     seg, _ = spline.unit_segment(npc, np.linspace(0.0, 1.0, n_via))
     local = np.stack([problem.via_basis[:, seg + i, np.arange(n_via)] for i in range(4)], -1)
@@ -872,7 +864,7 @@ def _layout(problem: Problem):
     spans = [(int(np.searchsorted(seg, i)), int(np.searchsorted(seg, i, "right"))) for i in
              range(n_seg)]  # fmt: skip
     # full control points (12 * Np) -> free parameters: ctrl = T x with T a signed selection
-    t = np.stack([np.asarray(problem.ctrl_linear(e)).reshape(-1) for e in eye], -1)  # (12 Np, n)
+    t = np.stack([np.asarray(problem.ctrl_linear(e)).reshape(-1) for e in np.eye(nf)], -1)
     selection = _signed_selection(t)
     return {
         "n_rows": n_rows,
@@ -881,7 +873,6 @@ def _layout(problem: Problem):
         "gather": gather,
         "samples": samples,
         "offset": offset,
-        "state_map": state_map,
         "local": local.transpose(1, 0, 2),  # (K, 3, 4)
         "spans": spans,
         "seg": seg,
@@ -925,8 +916,7 @@ def nlp_model(problem: Problem):
     lay = _model_layout(problem)
     n_via, n_rows, npc = len(problem.via_t), lay["n_rows"], problem.n_ctrl
     weights = _trapezoid(problem.via_t) / COST_SCALE
-    # the gait's time scale (1, h, h^2) on the unit layout's q, qd, qdd components: the map
-    # x -> via-point states is diag(s36) times the unit map (applied to vectors, never formed)
+    # the gait's time scale (1, h, h^2) on the unit layout's q, qd, qdd weights (local_basis)
     scale = spline.time_scale(npc, problem.gait.step_time)
 
     seg, n_seg = lay["seg"], npc - 3
@@ -953,9 +943,7 @@ def nlp_model(problem: Problem):
     def to_ctrl(c):  # (K, ..., 4) per via point and window slot -> (..., Np), summed by segment
         per_seg = jnp.stack([c[a:b].sum(0) for a, b in lay["spans"]])  # (n_seg, ..., 4)
         widths = [(0, 0)] * (per_seg.ndim - 2)
-        return sum(
-            jnp.pad(per_seg[i], (*widths, (i, npc - 4 - i))) for i in range(n_seg)
-        )
+        return sum(jnp.pad(per_seg[i], (*widths, (i, npc - 4 - i))) for i in range(n_seg))
 
     def pad(w_cost, w_eq, w_in):  # flat weights -> (K, R)
         flat = jnp.concatenate([w_eq, w_in, jnp.zeros((1,), w_eq.dtype)])
@@ -1011,10 +999,10 @@ def nlp_model(problem: Problem):
         # per segment, the sum of its via points' blocks, as sums of slices: a product with a
         # 0/1 matrix would be one matrix multiplication over all lanes, whose rounding differs
         # with a lane's position in it (measured: 6e-11 in the Gram matrix, then other iterates)
-        seg = jnp.stack([loc[a:b].sum(0) for a, b in lay["spans"]])
+        per_seg = jnp.stack([loc[a:b].sum(0) for a, b in lay["spans"]])
         full = 0.0
-        for i in range(npc - 3):  # segment i spans control points i .. i + 3
-            full = full + jnp.pad(seg[i], ((0, 0), (i, npc - 4 - i), (0, 0), (i, npc - 4 - i)))
+        for i in range(n_seg):  # segment i spans control points i .. i + 3
+            full = full + jnp.pad(per_seg[i], ((0, 0), (i, npc - 4 - i), (0, 0), (i, npc - 4 - i)))
         rows = free_of(full.reshape(12 * npc, 12 * npc))  # T^T full, (n, 12 Np)
         return free_of(rows.T).T  # T^T full T
 

@@ -171,9 +171,9 @@ def resume_all(lanes, state, until, settings):
     Under vmap the lanes of one program are rounded together (XLA's vectorised loops, blocked
     matrix products and fused multiply-adds depend on the batch shape: the paper layout's first
     step differed by 2e-5 between pools of 4 and 8 lanes, and its starts ended in other minima)
-    and run in lockstep until the slowest is through; per lane and linearisation it was no
-    faster here (25 ms against 24 ms, 16 lanes). Elsewhere (GPU) one vmap, whose width is what
-    the device is for."""
+    and run in lockstep until the slowest is through; per lane and linearisation it was slower
+    (results/bench/trip.json: 20.3 ms against 17.4 ms one by one, 64 lanes). Elsewhere (GPU) one
+    vmap, whose width is what the device is for."""
 
     def one(p, st, u):
         return S.resume(_model(p, st.x.dtype), st, u, settings)
@@ -206,10 +206,9 @@ def refill(state, fresh, take):
 # it: the same compiled arithmetic wherever a block runs, so the device a block lands on, and how
 # many devices there are, change nothing that one device with blocks of that size would not.
 # The calls are dispatched to every device before any is waited for, so the devices solve at
-# once. (A
-# shard_map of the lane axis over the devices, tried first, compiles a partitioned program whose
-# arithmetic is not the one-device program's: 2 forced host devices of 4 lanes each ended the
-# same 8 starts up to 1.1 apart in x after 150 linearisations.)
+# once. (A shard_map of the lane axis over the devices, tried first, compiles a partitioned
+# program whose arithmetic is not the one-device program's: 2 forced host devices of 4 lanes
+# each ended the same 8 starts up to 1.1 apart in x after 150 linearisations.)
 
 
 def _blocks(tree, devices) -> list:
