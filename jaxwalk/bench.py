@@ -296,11 +296,11 @@ def _jaxwalk_starts(problem, x0, folder: Path) -> None:
     lanes = search.lanes_of([problem], np.zeros(len(x0), int))
     state = search.start_all(lanes, x, settings)
     until = jnp.full((len(x0),), settings.max_evals, jnp.int32)
-    t = time.perf_counter()
-    compiled = search.resume_all.lower(lanes, state, until, settings).compile()
+    t = time.perf_counter()  # a call that runs no step loads (or traces and compiles) the solve
+    jax.block_until_ready(search.resume_all(lanes, state, jnp.zeros_like(until), settings))
     compile_s = time.perf_counter() - t
     t, c = time.perf_counter(), time.process_time()
-    state = jax.block_until_ready(compiled(lanes, state, until))
+    state = jax.block_until_ready(search.resume_all(lanes, state, until, settings))
     wall, cpu = time.perf_counter() - t, time.process_time() - c
     r = search.S.result(state)
     for i in range(len(x0)):

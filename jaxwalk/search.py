@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from jaxwalk import guess, io, records
+from jaxwalk import guess, io, programs, records
 from jaxwalk import problem as P
 from jaxwalk import solver as S
 from jaxwalk.certify import Certificate, certify_kkt_point
@@ -133,7 +133,8 @@ def _memory_available() -> int | None:
 def initial_guesses(problem, key, n, strategy, dtype):
     """(n, 12, Np) initial control points and the IK count; the pelvis boxes come from the
     host (`guess.guess_inputs`), the rest is one program per robot and layout."""
-    return _initial_guesses(problem, guess.guess_inputs(problem), key, n, strategy, dtype)
+    args = (problem, guess.guess_inputs(problem), key)
+    return programs.call("initial_guesses", _initial_guesses, args, (n, strategy, dtype))
 
 
 @functools.partial(jax.jit, static_argnames=("n", "strategy", "dtype"))
@@ -154,14 +155,18 @@ def lanes_of(problems, index) -> P.Problem:
     return P.Problem(problems[0].robot, problems[0].layout, gait)
 
 
-@functools.partial(jax.jit, static_argnames=("settings",))
 def start_all(lanes, x0, settings):
     """The solver state of every lane before its first step (the one vmap of the search):
-    lanes is the per-lane problem (`lanes_of`), x0 (B, n) the lanes' starts."""
+    lanes is the per-lane problem (`lanes_of`), x0 (B, n) the lanes' starts. This and the
+    other programs of the search run as stored traced programs (`programs.call`)."""
+    return programs.call("start_all", _start_all, (lanes, x0), (settings,))
+
+
+@functools.partial(jax.jit, static_argnames=("settings",))
+def _start_all(lanes, x0, settings):
     return jax.vmap(lambda p, x: S.init(_model(p, x.dtype), x, settings))(lanes, x0)
 
 
-@functools.partial(jax.jit, static_argnames=("settings",))
 def resume_all(lanes, state, until, settings):
     """Run every lane until it is done or has used until[i] linearisations (until: (B,)).
 
@@ -174,7 +179,11 @@ def resume_all(lanes, state, until, settings):
     and run in lockstep until the slowest is through; per lane and linearisation it was slower
     (results/bench/trip.json: 20.3 ms against 17.4 ms one by one, 64 lanes). Elsewhere (GPU) one
     vmap, whose width is what the device is for."""
+    return programs.call("resume_all", _resume_all, (lanes, state, until), (settings,))
 
+
+@functools.partial(jax.jit, static_argnames=("settings",))
+def _resume_all(lanes, state, until, settings):
     def one(p, st, u):
         return S.resume(_model(p, st.x.dtype), st, u, settings)
 
@@ -192,10 +201,13 @@ def _model(problem, dtype):
     return P.nlp_model(problem.astype(dtype))
 
 
-@jax.jit
 def refill(state, fresh, take):
     """Lanes where take (B,) is set get `fresh`'s state (a new start), the others keep theirs."""
+    return programs.call("refill", _refill, (state, fresh, take))
 
+
+@jax.jit
+def _refill(state, fresh, take):
     def pick(a, b):
         return jnp.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), b, a)
 
@@ -260,9 +272,13 @@ class Progress:
         self.stream.flush()
 
 
-@jax.jit
 def assess(problem, ctrl):
     """Exact cost (dense grid) and per-group violations (via points and dense grid), float64."""
+    return programs.call("assess", _assess, (problem, ctrl))
+
+
+@jax.jit
+def _assess(problem, ctrl):
     problem = problem.astype(ctrl.dtype)
     return (
         P.exact_cost(problem, ctrl),

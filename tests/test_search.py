@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from fakes import run_record
 
-from jaxwalk import io, records, search
+from jaxwalk import io, programs, records, search
 from jaxwalk.config import CaseConfig, ConfigError, Solver
 from jaxwalk.verify import verify_best
 
@@ -231,20 +231,14 @@ def test_every_gait_of_a_layout_runs_the_programs_compiled_for_another(small_pro
     x0 = small_problem.x_of(jnp.asarray(sol["ctrl"][0]))
     certify.certify(small_problem, x0, sol["lam_eq"][0], sol["lam_in"][0])
     certify.jacobian(small_problem)(x0)
-    programs = [
-        search._initial_guesses,
-        search.start_all,
-        search.resume_all,
-        search.refill,
-        search.assess,
-        certify._certify_batch,
-        certify._jacobian,
-    ]
-    before = [f._cache_size() for f in programs]
+    jitted = [certify._certify_batch, certify._jacobian]
+    before = [f._cache_size() for f in jitted], dict(programs.counts), set(programs._calls)
     r = search.global_search(
         prob, n_starts=4, seed=3, strategy="arc", log=lambda s: None, progress=False
     )
-    assert [f._cache_size() for f in programs] == before
+    # the guesses, the solve, the refill and the assessment: SMALL's stored programs, called
+    # again (no new key, nothing traced or loaded); the certificate's jitted programs too
+    assert ([f._cache_size() for f in jitted], programs.counts, set(programs._calls)) == before
     assert r.compile_s < 5.0  # the solve's program was there: only its dispatch
 
     # the same points judged by programs that bake this gait's numbers in
@@ -276,9 +270,9 @@ def test_two_cases_share_one_pool_and_each_gets_its_own_files(small_problem, sma
     prob = search.prepare(other)
     jobs = [search.CaseJob(SMALL, tmp_path, small_problem, log=lambda s: None)]
     jobs.append(search.CaseJob(other, tmp_path, prob, log=lambda s: None))
-    before = search.resume_all._cache_size()
+    before = set(programs._calls)
     search.run_pool(jobs, search.settings_of(SMALL), pool=4, log=lambda s: None, progress=False)
-    assert search.resume_all._cache_size() == before
+    assert set(programs._calls) == before
     for name in ("small", "other"):
         assert records.case_complete(tmp_path / name)
     pooled = io.read_npz(tmp_path / "other" / "solutions.npz")
