@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import os
 import platform
+import re
 import time
 from pathlib import Path
 
@@ -732,4 +733,78 @@ def bench_trip(config: str = "sweeps/paper.toml", lanes: int = 64, repeats: int 
               f"{run_s / lanes * 1e3:7.2f} ms per lane", flush=True)  # fmt: skip
     if out is not None:
         io.write_json(Path(out), res)
+    return res
+
+
+_SOLVE_LINE = re.compile(
+    r"compiled the batched solve in ([0-9.]+) s \(stored programs so far: (\d+) traced, "
+    r"(\d+) loaded\)"
+)
+_GUESS_LINE = re.compile(r"guesses: .*, ([0-9.]+) s$")
+
+
+def bench_compile(config: str = "sweeps/compile_bench.toml", runs: int = 2, out=None) -> dict:
+    """What compiling costs a sweep: `jaxwalk sweep config` run `runs` times one after the
+    other, each in its own process, all on one compilation cache that starts empty (a folder of
+    this run's own, deleted after), so the first run traces and compiles everything and the
+    later ones find it all stored (`programs.py`: the traced programs; jax's persistent cache:
+    XLA's code). Per run: wall seconds, the solve's compile as the sweep logs it (the first
+    chunk's programs: start, solve and refill, loaded or traced, and their XLA code), the
+    guesses' time (their program, then the IK), the stored programs traced and loaded, and the
+    process's peak RSS. Writes `out` (JSON)."""
+    import shutil
+    import subprocess
+    import sys
+    import tempfile
+
+    from jaxwalk import search
+    from jaxwalk.config import load_sweep
+
+    cases = load_sweep(config)
+    scratch = Path(tempfile.mkdtemp(prefix="jaxwalk-bench-compile-"))
+    rows = []
+    try:
+        env = {**os.environ, "JAXWALK_CACHE": str(scratch / "cache" / "xla")}
+        for i in range(runs):
+            log_path = scratch / f"run{i}.log"
+            cmd = [sys.executable, "-m", "jaxwalk.cli", "sweep", str(config)]
+            cmd += ["--out", str(scratch / f"out{i}")]
+            t = time.perf_counter()
+            with open(log_path, "w") as f:
+                child = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
+                _, status, usage = os.wait4(child.pid, 0)
+            wall = time.perf_counter() - t
+            text = log_path.read_text()
+            if os.waitstatus_to_exitcode(status) != 0:
+                raise RuntimeError(f"run {i} of {config} failed; its log:\n{text[-3000:]}")
+            solve = _SOLVE_LINE.search(text)
+            guesses = [float(m.group(1)) for m in map(_GUESS_LINE.search, text.splitlines()) if m]
+            row = {
+                "run": i + 1,
+                "cache": "empty" if i == 0 else "from the runs before",
+                "wall_s": wall,
+                "solve_compile_s": float(solve.group(1)),
+                "guesses_s": sum(guesses),
+                "programs_traced": int(solve.group(2)),
+                "programs_loaded": int(solve.group(3)),
+                "peak_rss_gb": usage.ru_maxrss / 2**20,  # kB on Linux
+            }
+            rows.append(row)
+            print(
+                f"run {i + 1}: wall {wall:.1f} s, solve compiled in {row['solve_compile_s']:.1f} "
+                f"s, guesses {row['guesses_s']:.1f} s, stored programs {row['programs_traced']} "
+                f"traced / {row['programs_loaded']} loaded, peak RSS {row['peak_rss_gb']:.1f} GB"
+            )
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    res = {
+        "config": str(config),
+        "cases": len(cases),
+        "starts_per_case": cases[0].n_starts,
+        "machine": {**search._machine(), "python": platform.python_version()},
+        "runs": rows,
+    }
+    if out is not None:
+        io.write_json(out, res)
+        print(f"wrote {out}")
     return res

@@ -83,6 +83,8 @@ def _on_off(text: str) -> tuple[bool, ...]:
 
 def cmd_bench(args) -> int:
     _positive(args, "starts", "via", "repeats", "jobs")
+    if args.config is None:
+        args.config = "sweeps/compile_bench.toml" if args.what == "compile" else "sweeps/paper.toml"
     try:
         pools = tuple(int(v) for v in args.pool.split(","))
     except ValueError:
@@ -133,7 +135,7 @@ def cmd_bench(args) -> int:
         bench_dynamics(
             starts=args.starts or 500,
             via=args.via,
-            repeats=args.repeats,
+            repeats=args.repeats or 5,
             out=out / "dynamics.json",
         )
         return 0
@@ -167,13 +169,18 @@ def cmd_bench(args) -> int:
             jobs=args.jobs,
         )
         return 0
+    if args.what == "compile":
+        from jaxwalk.bench import bench_compile
+
+        bench_compile(config=args.config, runs=args.repeats or 2, out=out / "compile.json")
+        return 0
     if args.what == "trip":
         from jaxwalk.bench import bench_trip
 
         bench_trip(
             config=args.config,
             lanes=args.starts or 64,
-            repeats=args.repeats,
+            repeats=args.repeats or 5,
             out=out / "trip.json",
         )
         return 0
@@ -882,12 +889,14 @@ def main(argv=None) -> int:
     )
     b.add_argument(
         "what",
-        choices=["dynamics", "search", "peers", "stabiliser", "trip"],
+        choices=["dynamics", "search", "peers", "stabiliser", "trip", "compile"],
         help="dynamics: batched inverse dynamics against MuJoCo C; search: the paper case's "
         "first starts, per start; peers: the same starts by IPOPT and SLSQP; stabiliser: "
         "closed-loop walks of --case's best step and its baseline over a grid of the ZMP "
         "stabiliser's gains; trip: where one loop trip of the batched solver spends its time "
-        "(--starts lanes, default 64)",
+        "(--starts lanes, default 64); compile: a sweep (--config) run --repeats times on a "
+        "compilation cache that starts empty: what tracing and compiling cost its first and "
+        "its later runs",
     )
     b.add_argument("--out", default="out/bench", help="output folder")
     b.add_argument(
@@ -897,9 +906,17 @@ def main(argv=None) -> int:
         help="starts (dynamics: 500; search: the sweep's n_starts; peers: 8)",
     )
     b.add_argument("--via", type=int, default=48, help="dynamics: via points per start")
-    b.add_argument("--repeats", type=int, default=5, help="dynamics: timed repeats")
     b.add_argument(
-        "--config", default="sweeps/paper.toml", help="search, peers: sweep file (first case)"
+        "--repeats",
+        type=int,
+        default=None,
+        help="dynamics, trip: timed repeats (default 5); compile: runs of the sweep (default 2)",
+    )
+    b.add_argument(
+        "--config",
+        default=None,
+        help="search, peers, trip: sweep file, its first case (default sweeps/paper.toml); "
+        "compile: the sweep run (default sweeps/compile_bench.toml)",
     )
     b.add_argument(
         "--solvers",

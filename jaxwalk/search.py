@@ -430,7 +430,11 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
     where = f"{n_dev} device{'s' * (n_dev > 1)}" + (
         f" in each of {hosts.count} processes" if hosts.count > 1 else ""
     )
-    log(f"  compiled the batched solve in {compile_s:.1f} s; solving in {b} lanes ({where})...")
+    stored = ", ".join(f"{v} {k}" for k, v in programs.counts.items())
+    log(
+        f"  compiled the batched solve in {compile_s:.1f} s (stored programs so far: {stored}); "
+        f"solving in {b} lanes ({where})..."
+    )
     began = [max(t, t1 + compile_s) for t in began]  # a job's solve time leaves the compile out
     bar = Progress(total, settings.max_evals) if progress and hosts.main else None
     paid = False  # the first job to finish carries the compile time

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from fakes import run_record
 
-from jaxwalk import io, programs, records, search
+from jaxwalk import bench, io, programs, records, search
 from jaxwalk.config import CaseConfig, ConfigError, Solver
 from jaxwalk.verify import verify_best
 
@@ -270,9 +270,12 @@ def test_two_cases_share_one_pool_and_each_gets_its_own_files(small_problem, sma
     prob = search.prepare(other)
     jobs = [search.CaseJob(SMALL, tmp_path, small_problem, log=lambda s: None)]
     jobs.append(search.CaseJob(other, tmp_path, prob, log=lambda s: None))
-    before = set(programs._calls)
-    search.run_pool(jobs, search.settings_of(SMALL), pool=4, log=lambda s: None, progress=False)
+    before, lines = set(programs._calls), []
+    search.run_pool(jobs, search.settings_of(SMALL), pool=4, log=lines.append, progress=False)
     assert set(programs._calls) == before
+    # the line `jaxwalk bench compile` reads: the solve's compile and the stored programs
+    (solve,) = [m for m in map(bench._SOLVE_LINE.search, lines) if m]
+    assert float(solve.group(1)) < 5.0 and int(solve.group(2)) + int(solve.group(3)) >= 3
     for name in ("small", "other"):
         assert records.case_complete(tmp_path / name)
     pooled = io.read_npz(tmp_path / "other" / "solutions.npz")
