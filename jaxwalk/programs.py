@@ -25,6 +25,7 @@ import hashlib
 import os
 import pickle
 import sys
+import threading
 import warnings
 import weakref
 from pathlib import Path
@@ -37,6 +38,7 @@ counts = {"traced": 0, "loaded": 0}
 _calls: dict[str, tuple] = {}  # key -> (jitted call of the deserialised program, out treedef)
 _robots: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _code: list[str] = []
+_lock = threading.RLock()  # one trace per key, also when threads share the process
 
 
 def folder() -> Path | None:
@@ -54,7 +56,10 @@ def call(name: str, fun, args: tuple, static=()):
     key = _key(name, static, args, leaves)
     entry = _calls.get(key)
     if entry is None:
-        entry = _calls[key] = _load_or_trace(key, fun, tree, leaves, static)
+        with _lock:
+            entry = _calls.get(key)
+            if entry is None:
+                entry = _calls[key] = _load_or_trace(key, fun, tree, leaves, static)
     run, out_tree = entry
     return jax.tree.unflatten(out_tree, run(*leaves))
 
@@ -100,7 +105,7 @@ def _dtype(x):
 def _write(path: Path, data: bytes) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
         tmp.write_bytes(data)
         os.replace(tmp, path)
     except OSError as e:  # a read-only cache only costs the next run its trace
