@@ -2,7 +2,7 @@
 whose shapes an earlier run had neither traces the solver in Python nor compiles it.
 
 The persistent compilation cache (`runtime.setup_jax`) skips XLA's compile, but not tracing:
-with the cache alone, a second run of a sweep still spent 19.6 s of its 19.6 s "compile"
+with the cache alone, a second run of a sweep still spent most of its 19.6 s "compile"
 tracing the solver through the dynamics. Here a program is traced once per key, serialised
 (StableHLO), written beside the cache, and from then on every run, the first included, calls
 the deserialised program: the same module in every run, so XLA's compile comes from the
@@ -21,8 +21,8 @@ and written anew.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
-import os
 import pickle
 import sys
 import threading
@@ -33,11 +33,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from jaxwalk import io
+
 # what this process did: {"traced": n, "loaded": n}, for the tests and the progress log
 counts = {"traced": 0, "loaded": 0}
 _calls: dict[str, tuple] = {}  # key -> (jitted call of the deserialised program, out treedef)
 _robots: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-_code: list[str] = []
 _lock = threading.RLock()  # one trace per key, also when threads share the process
 
 
@@ -53,7 +54,7 @@ def call(name: str, fun, args: tuple, static=()):
     first time). fun must be a jax.jit of (*args, *static) with static as static arguments; the
     args' pytrees may hold `problem.Problem`s."""
     leaves, tree = jax.tree.flatten(args)
-    key = _key(name, static, args, leaves)
+    key = _key(name, static, args)
     entry = _calls.get(key)
     if entry is None:
         with _lock:
@@ -104,15 +105,12 @@ def _dtype(x):
 
 def _write(path: Path, data: bytes) -> None:
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
+        io.write_bytes(path, data)
     except OSError as e:  # a read-only cache only costs the next run its trace
         warnings.warn(f"could not store the traced program {path} ({e})", stacklevel=4)
 
 
-def _key(name, static, args, leaves) -> str:
+def _key(name, static, args) -> str:
     from jaxwalk import problem as P
 
     def described(x):
@@ -123,7 +121,8 @@ def _key(name, static, args, leaves) -> str:
     shown = jax.tree.map(described, args, is_leaf=lambda x: isinstance(x, P.Problem))
     parts, tree = jax.tree.flatten(shown)
     h = hashlib.sha256()
-    for part in (name, repr(static), str(tree), _code_digest(), _environment()):
+    x64 = repr(bool(jax.config.jax_enable_x64))
+    for part in (name, repr(static), str(tree), _code_digest(), _environment(), x64):
         h.update(part.encode() + b"\0")
     for x in parts:
         if isinstance(x, (jax.Array, np.ndarray, np.generic, float, int, bool)):
@@ -169,15 +168,15 @@ def _digest_into(h, x) -> None:
         h.update(repr(x).encode())
 
 
+@functools.cache
 def _code_digest() -> str:
-    if not _code:
-        h = hashlib.sha256()
-        for p in sorted(Path(__file__).parent.glob("*.py")):
-            h.update(p.name.encode() + p.read_bytes())
-        _code.append(h.hexdigest())
-    return _code[0]
+    h = hashlib.sha256()
+    for p in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(p.name.encode() + p.read_bytes())
+    return h.hexdigest()
 
 
+@functools.cache
 def _environment() -> str:
     import jaxlib
     import mujoco
@@ -191,6 +190,5 @@ def _environment() -> str:
             sys.version_info[:2],
             jax.default_backend(),
             dev.device_kind,
-            bool(jax.config.jax_enable_x64),
         )
     )

@@ -30,16 +30,12 @@ def setup_jax(x64: bool = False) -> None:
     set_xla_flags()
     import jax
 
-    jax.config.update("jax_compilation_cache_dir", str(cache_dir()))
+    cache = os.environ.get("JAXWALK_CACHE", str(Path.home() / ".cache" / "jaxwalk" / "xla"))
+    jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     if x64:
         jax.config.update("jax_enable_x64", True)
-
-
-def cache_dir() -> Path:
-    """The persistent compilation cache's folder: $JAXWALK_CACHE, default ~/.cache/jaxwalk/xla."""
-    return Path(os.environ.get("JAXWALK_CACHE", str(Path.home() / ".cache" / "jaxwalk" / "xla")))
 
 
 _warned = False
