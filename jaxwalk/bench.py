@@ -7,6 +7,7 @@ machine is shared and noisy, so ratios matter more than absolute numbers.
 from __future__ import annotations
 
 import functools
+import json
 import os
 import platform
 import re
@@ -198,17 +199,20 @@ def check_polish_inputs(folder: Path, starts: int, solvers) -> None:
         )
 
 
-def _solve_peer(problem, x, solver: str, path: Path, max_time: float, hessian: str) -> None:
-    """One start by an outside solver, written to path (atomically) when it finishes."""
+def _solve_peer(
+    problem, x, solver: str, path: Path, max_time: float, hessian: str, options: dict
+) -> None:
+    """One start by an outside solver, written to path (atomically) when it finishes;
+    `options`: further IPOPT options by name (the IPOPT peers only)."""
     from jaxwalk import peers
 
     if solver == "ipopt":
-        r = peers.ipopt(problem, x, max_time=max_time, hessian=hessian)
+        r = peers.ipopt(problem, x, max_time=max_time, hessian=hessian, options=options)
     elif solver == POLISH:  # IPOPT from jaxwalk's final point of the same start
         i = int(path.stem.rsplit("_", 1)[1])
         own = io.read_npz(path.parent / f"jaxwalk_{i}.npz")
         r = peers.ipopt(
-            problem, own["x"], max_time=max_time, hessian=hessian,
+            problem, own["x"], max_time=max_time, hessian=hessian, options=options,
             multipliers=(own["lam_eq"], own["lam_in"]),
         )  # fmt: skip
     else:
@@ -225,6 +229,7 @@ def _solve_peer(problem, x, solver: str, path: Path, max_time: float, hessian: s
         status=r.status,
         max_time=max_time,
         hessian=hessian if solver != "slsqp" else "",
+        ipopt_options=json.dumps(options if solver != "slsqp" else {}, sort_keys=True),
     )
 
 
@@ -243,21 +248,28 @@ def _worker_init(config: str, starts: int, hessian: bool) -> None:
     _WORKER.update(problem=problem, x0=x0)
 
 
-def _worker_solve(i: int, solver: str, path: str, max_time: float, hessian: str) -> None:
-    _solve_peer(_WORKER["problem"], _WORKER["x0"][i], solver, Path(path), max_time, hessian)
+def _worker_solve(
+    i: int, solver: str, path: str, max_time: float, hessian: str, options: dict
+) -> None:
+    _solve_peer(
+        _WORKER["problem"], _WORKER["x0"][i], solver, Path(path), max_time, hessian, options
+    )
 
 
 def run_peer(
     problem, x0, solver: str, folder: Path, max_time: float, *,
     hessian: str = "limited-memory", jobs: int = 1, config: str = "", starts: int = 0,
+    options: dict | None = None,
 ) -> None:  # fmt: skip
     """Solve every start with an outside solver; each result is written to
     folder/<solver>_<i>.npz as it finishes, and a rerun skips the starts already there.
 
     One start per process at a time, `jobs` processes at once (each start's CPU time is its own
-    process's); with jobs > 1 the workers rebuild the problem from `config` and `starts`."""
+    process's); with jobs > 1 the workers rebuild the problem from `config` and `starts`.
+    `options`: further IPOPT options by name, for the IPOPT peers."""
     from jaxwalk import peers
 
+    options = dict(options or {})
     folder.mkdir(parents=True, exist_ok=True)
     todo = [i for i in range(len(x0)) if not (folder / f"{solver}_{i}.npz").is_file()]
     if not todo:
@@ -266,11 +278,13 @@ def run_peer(
     if jobs == 1:
         peers.compile_functions(problem, x0[0], hessian=exact)
         for i in todo:
-            _solve_peer(problem, x0[i], solver, folder / f"{solver}_{i}.npz", max_time, hessian)
+            path = folder / f"{solver}_{i}.npz"
+            _solve_peer(problem, x0[i], solver, path, max_time, hessian, options)
         return
     import concurrent.futures as cf
     import multiprocessing as mp
 
+    args = (max_time, hessian, options)
     with cf.ProcessPoolExecutor(
         max_workers=min(jobs, len(todo)),
         mp_context=mp.get_context("spawn"),  # JAX's threads do not survive a fork
@@ -278,9 +292,7 @@ def run_peer(
         initargs=(config, starts, exact),
     ) as pool:
         futures = [
-            pool.submit(
-                _worker_solve, i, solver, str(folder / f"{solver}_{i}.npz"), max_time, hessian
-            )
+            pool.submit(_worker_solve, i, solver, str(folder / f"{solver}_{i}.npz"), *args)
             for i in todo
         ]
         for f in cf.as_completed(futures):
@@ -330,6 +342,7 @@ def bench_peers(
     max_time: float = 1800.0,
     ipopt_hessian: str = "limited-memory",
     jobs: int = 1,
+    ipopt_options: dict | None = None,
 ) -> dict:
     """The same starts of the sweep file's first case, the same NLP, the same certificate, for
     jaxwalk's batched solver and each peer: results/bench/peers.json and peers.md.
@@ -337,6 +350,8 @@ def bench_peers(
     Each (solver, start) result is kept in out/ as it finishes, so an interrupted run resumes
     (jaxwalk's batch as a whole: delete its files to rerun it). Times are CPU
     seconds per start on this machine (jaxwalk: the batch's CPU time divided by the starts).
+    `ipopt_options`: further IPOPT options by name (for example limited_memory_max_history),
+    recorded with each start they solved.
     """
     import dataclasses
 
@@ -356,6 +371,7 @@ def bench_peers(
             run_peer(
                 problem, x0, s, folder, max_time,
                 hessian=ipopt_hessian, jobs=jobs, config=config, starts=starts,
+                options=ipopt_options,
             )  # fmt: skip
     rows = {}
     c = problem.case.solver
@@ -393,6 +409,11 @@ def bench_peers(
                     "status": str(d["status"]),
                     "capped_at_s": float(d["max_time"]) or None,
                     **({"hessian": str(d["hessian"])} if s != "slsqp" and "hessian" in d else {}),
+                    **(
+                        {"ipopt_options": json.loads(str(d["ipopt_options"]))}
+                        if s != "slsqp" and "ipopt_options" in d
+                        else {}
+                    ),
                 }
             )
         n_cert = sum(p["certified"] for p in per)
@@ -447,6 +468,11 @@ def _peers_markdown(res: dict) -> str:
             + "/".join(sorted({p.get("hessian", "limited-memory") for p in per}))
             + " Hessian, tol 1e-8"
         )
+        opts = sorted({json.dumps(p.get("ipopt_options", {}), sort_keys=True) for p in per})
+        if opts != ["{}"]:
+            ipopt_how += ", options " + " / ".join(
+                ", ".join(f"{k} = {v}" for k, v in json.loads(o).items()) or "none" for o in opts
+            )
         how = {
             "ipopt": ipopt_how,
             POLISH: "IPOPT warm-started at jaxwalk's final point and multipliers, " + ipopt_how,

@@ -73,6 +73,23 @@ def _floats(args, name: str) -> tuple[float, ...]:
     return values
 
 
+def _ipopt_options(items) -> dict:
+    """--ipopt-option NAME=VALUE, repeated: IPOPT options by name, each value an int, a float
+    or a word, as IPOPT's own options file reads them."""
+    options = {}
+    for item in items or ():
+        name, sep, text = item.partition("=")
+        if not sep or not name.strip() or not text.strip():
+            raise InputError(f"--ipopt-option: expected NAME=VALUE, got {item!r}")
+        for kind in (int, float, str):
+            try:
+                options[name.strip()] = kind(text.strip())
+                break
+            except ValueError:
+                continue
+    return options
+
+
 def _on_off(text: str) -> tuple[bool, ...]:
     """--footstep-correction: a comma-separated list of on / off."""
     words = text.split(",")
@@ -101,6 +118,7 @@ def cmd_bench(args) -> int:
         raise InputError(
             f"--solvers: unknown solver {unknown[0]!r} (choose from {', '.join(BENCH_SOLVERS)})"
         )
+    _ipopt_options(args.ipopt_option)
     if args.what == "stabiliser":
         if args.case is None:
             raise InputError("stabiliser needs --case CASE_DIR (a case folder with best.npz)")
@@ -167,6 +185,7 @@ def cmd_bench(args) -> int:
             max_time=args.max_time,
             ipopt_hessian=args.ipopt_hessian,
             jobs=args.jobs,
+            ipopt_options=_ipopt_options(args.ipopt_option),
         )
         return 0
     if args.what == "compile":
@@ -932,6 +951,14 @@ def main(argv=None) -> int:
         choices=["limited-memory", "exact"],
         default="limited-memory",
         help="peers: IPOPT's Lagrangian Hessian (exact: compiles for minutes once)",
+    )
+    b.add_argument(
+        "--ipopt-option",
+        action="append",
+        metavar="NAME=VALUE",
+        default=None,
+        help="peers: a further IPOPT option, repeatable, e.g. --ipopt-option "
+        "limited_memory_max_history=100 (recorded with each start it solved)",
     )
     b.add_argument(
         "--jobs",

@@ -301,6 +301,8 @@ def test_sweep_process_options_are_checked_before_anything_runs(capsys, tmp_path
         (["peers", "--solvers", "jaxwalk,foo"], "unknown solver 'foo'"),
         (["peers", "--max-time", "0"], "--max-time must be > 0 s"),
         (["peers", "--jobs", "0"], "--jobs must be >= 1, got 0"),
+        (["peers", "--ipopt-option", "tol"], "--ipopt-option: expected NAME=VALUE, got 'tol'"),
+        (["peers", "--ipopt-option", "tol="], "--ipopt-option: expected NAME=VALUE"),
         (["peers", "--solvers", "ipopt-from-jaxwalk"], "jaxwalk_0.npz: missing; --solvers"),
         (["search", "--config", "nothere.toml"], "nothere.toml: no such sweep file"),
         (["search", "--against", "nothere.npz"], "nothere.npz: missing"),
@@ -310,6 +312,14 @@ def test_bench_options_are_checked_before_anything_runs(capsys, tmp_path, option
     out = tmp_path / "bench"
     assert message in run(capsys, "bench", *options, "--out", out)
     assert not out.exists()
+
+
+def test_ipopt_options_are_read_as_ipopt_reads_them():
+    from jaxwalk.cli import _ipopt_options
+
+    got = _ipopt_options(["limited_memory_max_history=100", "tol = 1e-6", "mu_strategy=adaptive"])
+    assert got == {"limited_memory_max_history": 100, "tol": 1e-6, "mu_strategy": "adaptive"}
+    assert type(got["limited_memory_max_history"]) is int and _ipopt_options(None) == {}
 
 
 def test_bench_against_needs_the_saved_keys(capsys, tmp_path):

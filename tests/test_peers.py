@@ -76,3 +76,34 @@ def test_nlp_hessian_matches_finite_differences(biped):
     scale = np.abs(fd).max()
     np.testing.assert_allclose(h, h.T, atol=1e-9 * scale)
     np.testing.assert_allclose(h, fd, atol=1e-4 * scale)
+
+
+def test_peers_table_says_how_each_peer_ran_and_where_it_was_capped():
+    """The markdown of `bench peers`: a capped start is marked, the IPOPT options given with
+    --ipopt-option are named, and the time per certified start counts certified starts only."""
+    from jaxwalk.bench import _peers_markdown
+
+    def start(i, cert, cpu, cap, **extra):
+        return {"start": i, "cost_J": 6.45 + i, "certified": cert, "stationarity": 0.3,
+                "iterations": 10 + i, "cpu_s": cpu, "capped_at_s": cap, **extra}  # fmt: skip
+
+    opts = {"hessian": "limited-memory", "ipopt_options": {"limited_memory_max_history": 100}}
+    res = {
+        "starts": 2,
+        "config": {"name": "peers"},
+        "machine": {"cpu": "some CPU"},
+        "solvers": {
+            "jaxwalk": {"starts": [start(0, True, 20.0, None), start(1, True, 20.0, None)],
+                        "n_certified": 2, "cpu_s_per_certified_start": 20.0},
+            "ipopt": {"starts": [start(0, False, 600.5, 600.0, **opts),
+                                 start(1, True, 100.0, 600.0, **opts)],
+                      "n_certified": 1, "cpu_s_per_certified_start": 700.5},
+        },
+    }  # fmt: skip
+    md = _peers_markdown(res)
+    assert "options limited_memory_max_history = 100" in md
+    assert "stopped on its own test on 1 of 2" in md
+    capped = "6.45 J, stat 3.0e-01, 10 it, 600 s (capped)"
+    assert f"| 0 | 6.45 J, certified, 10 it, 20 s | {capped} |" in md
+    assert "| 1 | 7.45 J, certified, 11 it, 20 s | 7.45 J, certified, 11 it, 100 s |" in md
+    assert "ipopt: 1 certified, 700 CPU s per certified start" in md
