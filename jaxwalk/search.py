@@ -244,6 +244,8 @@ POOL = 64  # lanes per device of the batched solve: a lane whose start is done t
 # no device gets fewer: as one vmap (GPU), a block of 2 lanes rounded otherwise than blocks of 4
 # or more (measured on CPU, when its lanes were a vmap too; now each runs alone there)
 MIN_LANES = 4
+PROGRESS = "progress.npz"  # a case's starts finished so far, until its run.json is written
+KEEP_EVERY_S = 60.0  # s between two writes of a case's finished starts (`CaseJob.keep`)
 
 
 class Progress:
@@ -361,7 +363,10 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
     first start is admitted, and ``finish(S.Result, compile_s, solve_s)``, called on every
     process as soon as its last start is done (its files are written there, while the other
     jobs wait). A job that is not ready is admitted anyway once every job before it has
-    finished.
+    finished. Optionally (`CaseJob`), ``keep(done, results, solve_s)``, called on the main
+    process at most every KEEP_EVERY_S with the job's starts finished so far, and
+    ``saved(x0)`` -> (done, results, solve_s) or None, asked on the main process when the job
+    begins: the starts an interrupted run kept are recorded as they were, not solved again.
 
     ``hosts``: the processes' exchanges (default `runtime.Hosts()`; the tests pass threads).
 
@@ -386,34 +391,63 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
     evals, conv, fail = np.zeros(total, int), np.zeros(total, bool), np.zeros(total, bool)
     finished = [False] * len(jobs)
     began = [0.0] * len(jobs)
+    before = [0.0] * len(jobs)  # solve seconds an interrupted earlier run spent on the job
+    kept = [time.perf_counter()] * len(jobs)  # when its finished starts were last kept
     lane_job = np.full(b, -1)  # the job and the start in each lane, -1 when idle
     lane_start = np.full(b, -1)
     queue = [0, 0]  # the next (job, start) to admit
 
-    def admit(free):
-        picks = []
-        for lane in free:
+    def restore(j):
+        """Job j's starts finished by an earlier, interrupted run (`job.saved`), as recorded."""
+        saved = getattr(jobs[j], "saved", None)
+        got = saved(x0s[j]) if saved is not None and hosts.main else None
+        done = hosts.share(np.zeros(jobs[j].n, bool) if got is None else got[0])
+        if not done.any():
+            return
+        f = offsets[j] + np.flatnonzero(done)
+        recorded[f] = True  # every process's book; the results themselves on the main one
+        if got is not None:
+            out[j], before[j] = got[1], got[2]
+            evals[f], conv[f] = out[j]["n_evals"][done], out[j]["converged"][done]
+            fail[f] = out[j]["failed"][done]
+
+    def next_start():
+        """The next (job, start) to admit; None when none is left or the next job is not
+        ready. Starts recorded already (restored) are passed over."""
+        while True:
             while queue[0] < len(jobs) and queue[1] >= jobs[queue[0]].n:
                 queue[0], queue[1] = queue[0] + 1, 0
             j = queue[0]
             if j == len(jobs):
-                break
+                return None
             if x0s[j] is None:
                 ready = all(finished[:j]) or bool(
                     hosts.share(np.asarray(jobs[j].ready() if hosts.main else False))
                 )
                 if not ready:
-                    break
+                    return None
                 blank = np.zeros((jobs[j].n, problems[j].n_free), jobs[j].dtype)
                 x0s[j] = hosts.share(np.asarray(jobs[j].begin()) if hosts.main else blank)
                 began[j] = time.perf_counter()
-            picks.append((lane, j, queue[1]))
+                restore(j)
+            i = queue[1]
             queue[1] += 1
+            if not recorded[offsets[j] + i]:
+                return j, i
+
+    def admit(free):
+        picks = []
+        for lane in free:
+            pick = next_start()
+            if pick is None:
+                break
+            picks.append((lane, *pick))
         return picks
 
     def fresh(picks):  # this process's lanes' problems and starts, the picks' rows set
         job = np.zeros(b, int)
-        x0 = np.zeros((b, problems[0].n_free), x0s[picks[0][1]].dtype)
+        dtype = next(x for x in x0s if x is not None).dtype
+        x0 = np.zeros((b, problems[0].n_free), dtype)
         for lane, j, i in picks:
             job[lane], x0[lane] = j, x0s[j][i]
             lane_job[lane], lane_start[lane] = j, i
@@ -478,11 +512,27 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
                 conv[f], fail[f] = res["converged"][lane], res["failed"][lane]
                 lane_job[lane] = lane_start[lane] = -1
         for j in range(len(jobs)):
-            if not finished[j] and recorded[offsets[j] : offsets[j + 1]].all():
+            if finished[j] or x0s[j] is None:
+                continue
+            solve_s = time.perf_counter() - began[j] + before[j]
+            mine_done = recorded[offsets[j] : offsets[j + 1]]
+            if mine_done.all():
                 finished[j] = True
-                result = S.Result(**{k: jnp.asarray(v) for k, v in out[j].items()})
-                jobs[j].finish(result, 0.0 if paid else compile_s, time.perf_counter() - began[j])
+                result = (  # None only where a process other than the main one restored all
+                    None
+                    if out[j] is None
+                    else S.Result(**{k: jnp.asarray(v) for k, v in out[j].items()})
+                )
+                jobs[j].finish(result, 0.0 if paid else compile_s, solve_s)
                 paid = True
+            elif (
+                hosts.main
+                and out[j] is not None
+                and hasattr(jobs[j], "keep")
+                and time.perf_counter() - kept[j] >= KEEP_EVERY_S
+            ):  # an interrupted run resumes from the starts finished so far
+                jobs[j].keep(mine_done.copy(), out[j], solve_s)
+                kept[j] = time.perf_counter()
         picks = admit(np.flatnonzero(lane_job < 0))
         if picks:
             take = np.zeros(b, bool)
@@ -800,7 +850,48 @@ class CaseJob:
         self.init_ctrl, self.n_ok, x0 = starts_of(
             self.problem, case.n_starts, case.seed, case.init, case.solver.dtype, warm_ctrl, log
         )
+        self.x0 = np.asarray(x0)
         return x0
+
+    @property
+    def progress_path(self) -> Path:
+        return self.out / self.case.name / PROGRESS
+
+    def keep(self, done, results, solve_s) -> None:
+        """Write the starts finished so far (done (n,) bool, results: S.Result's fields (n, ...))
+        to the case's progress file, atomically, for `saved` to take up after an interruption."""
+        self.progress_path.parent.mkdir(parents=True, exist_ok=True)
+        io.write_npz(
+            self.progress_path,
+            x0=self.x0,
+            done=done,
+            solve_s=solve_s,
+            dtypes=np.array([f"{k}:{v.dtype.str}" for k, v in results.items()]),
+            **{f"result_{k}": v for k, v in results.items()},
+        )
+
+    def saved(self, x0):
+        """(done (n,) bool, results, solve seconds) from the progress file of an interrupted
+        run of this case, or None: no file, or one that cannot be read or was made from other
+        starts (then every start is solved again). Each start's result does not depend on the
+        lane or the pool it ran in, so the resumed case ends as an uninterrupted one would."""
+        path = self.progress_path
+        if not path.is_file():
+            return None
+        try:
+            d = io.read_npz(path, ("x0", "done", "solve_s", "dtypes"))
+            dtypes = dict(str(t).split(":") for t in d["dtypes"])
+            results = {k: d[f"result_{k}"].astype(dtypes[k]) for k in S.Result._fields}
+        except (io.InputError, KeyError, ValueError) as e:
+            self.log(f"  {path}: cannot be read ({e}); every start is solved again")
+            return None
+        x0 = np.asarray(x0)
+        if d["x0"].shape != x0.shape or d["x0"].astype(x0.dtype).tobytes() != x0.tobytes():
+            self.log(f"  {path}: made from other starts; every start is solved again")
+            return None
+        done = d["done"].astype(bool)
+        self.log(f"  resumed: {int(done.sum())} of {self.n} starts finished by an earlier run")
+        return done, results, float(d["solve_s"])
 
     def finish(self, res, compile_s, solve_s):
         if not self.main:
@@ -811,6 +902,7 @@ class CaseJob:
         self.run = _write_case(
             case, self.out, problem, r, self.n_warm, self.source, self.t_start, log
         )
+        self.progress_path.unlink(missing_ok=True)  # run.json, written before, marks it complete
 
 
 def _write_case(case, out, problem, r, n_warm, source, t_start, log) -> dict:
@@ -1044,6 +1136,8 @@ def run_sweep(
     for case, done in zip(cases, complete):
         if done:
             say(f"case {case.name}: complete in {out / case.name}, skipped")
+            if hosts.main:  # killed between run.json and removing it
+                (out / case.name / PROGRESS).unlink(missing_ok=True)
             if hosts.main and not (out / case.name / "summary.md").is_file():  # killed reporting
                 from jaxwalk.report import report_case
 

@@ -207,6 +207,85 @@ def test_two_processes_keep_one_book_of_the_lanes(small_problem, small_run):
     assert ctrl.tobytes() == sol["ctrl"].tobytes()  # = one process's
 
 
+class Interrupted(Exception):
+    pass
+
+
+class KeptJob(search._Given):
+    """A pool job that keeps its finished starts as `CaseJob` does, in memory: it stops the
+    run at its first keep (`stop`), or resumes from what another kept (`saved`)."""
+
+    def __init__(self, problem, x0, saved=None, stop=False):
+        super().__init__(problem, x0)
+        self.kept, self._saved, self.stop = [], saved, stop
+
+    def saved(self, x0):
+        assert np.asarray(x0).tobytes() == np.asarray(self.x0).tobytes()
+        return self._saved
+
+    def keep(self, done, results, solve_s):
+        self.kept.append((done, {k: v.copy() for k, v in results.items()}, solve_s))
+        if self.stop:
+            raise Interrupted
+
+
+def test_an_interrupted_pool_resumes_where_it_stopped(small_problem, small_run, monkeypatch):
+    """SMALL's 4 starts twice over in 4 lanes, interrupted where the first starts are done and
+    kept (4 are not even begun then); the rerun from what was kept solves only the others
+    (its linearisations are theirs alone) and ends with every start as one uninterrupted run
+    does (small_run), bit for bit, the restored ones included."""
+    folder, _ = small_run
+    sol = io.read_npz(folder / "solutions.npz")
+    prob, settings = small_problem, search.settings_of(SMALL)
+    _, _, x0 = search.starts_of(prob, 4, SMALL.seed, SMALL.init, "float64", log=lambda s: None)
+    x0 = np.concatenate([x0, x0])
+    monkeypatch.setattr(search, "KEEP_EVERY_S", 0.0)
+    quiet = dict(pool=4, log=lambda s: None, progress=False)
+    first = KeptJob(prob, x0, stop=True)
+    with pytest.raises(Interrupted):
+        search.run_pool([first], settings, **quiet)
+    done, results, solve_s = first.kept[-1]
+    assert 0 < done.sum() <= 4 and not done[4:].any() and solve_s > 0
+    again = KeptJob(prob, x0, saved=(done, results, solve_s))
+    stats = search.run_pool([again], settings, **quiet)
+    res, _, resumed_s = again.result
+    n_evals = np.asarray(res.n_evals)
+    assert stats["evaluations_used"] == int(n_evals[~done].sum())  # the kept ones not redone
+    assert resumed_s > solve_s  # the interrupted run's time is counted in
+    for field in ("x", "n_evals", "converged", "lam_in"):
+        a = np.asarray(getattr(res, field))
+        assert a[:4].tobytes() == a[4:].tobytes(), field
+        assert a[done].tobytes() == results[field][done].tobytes(), field
+    ctrl = np.asarray(prob.ctrl(jnp.asarray(res.x[:4], jnp.float64)))
+    assert ctrl.tobytes() == sol["ctrl"].tobytes()
+
+
+def test_a_case_keeps_its_finished_starts_in_its_progress_file(small_problem, tmp_path):
+    """CaseJob's progress file: written atomically, read back with each field's dtype, and
+    refused (every start solved again, said in one line) when it was made from other starts or
+    cannot be read."""
+    lines = []
+    job = search.CaseJob(SMALL, tmp_path, small_problem, log=lines.append)
+    job.x0 = np.arange(12.0).reshape(4, 3)
+    done = np.array([True, False, True, False])
+    results = {k: np.zeros((4, 2), np.float32) for k in search.S.Result._fields}
+    results["x"] = np.linspace(0, 1, 8, dtype=np.float32).reshape(4, 2)
+    results["converged"] = np.array([True, False, False, False])
+    job.keep(done, results, 12.5)
+    assert [p.name for p in (tmp_path / "small").iterdir()] == [search.PROGRESS]
+    got_done, got, solve_s = job.saved(job.x0)
+    assert got_done.tolist() == done.tolist() and solve_s == 12.5
+    assert got.keys() == results.keys()
+    for k, v in results.items():
+        assert got[k].dtype == v.dtype and got[k].tobytes() == v.tobytes(), k
+    assert lines[-1] == "  resumed: 2 of 4 starts finished by an earlier run"
+    assert job.saved(job.x0 + 1e-12) is None
+    assert lines[-1].endswith("made from other starts; every start is solved again")
+    job.progress_path.write_bytes(b"not a zip")
+    assert job.saved(job.x0) is None
+    assert "cannot be read" in lines[-1] and str(job.progress_path) in lines[-1]
+
+
 def test_every_gait_of_a_layout_runs_the_programs_compiled_for_another(small_problem, small_run):
     """The gait's numbers are arguments of the compiled search, not constants: another stride,
     width, step time, floor clearance and speed limit, with SMALL's sizes, compile nothing (the
