@@ -14,11 +14,25 @@ import pytest  # noqa: E402
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
 
+def model_bytes(m):
+    import mujoco
+    import numpy as np
+
+    buf = np.zeros(mujoco.mj_sizeModel(m), np.uint8)
+    mujoco.mj_saveModel(m, None, buf)
+    return buf.tobytes()
+
+
 @pytest.fixture(scope="session")
 def biped():
+    """biped12, shared by every test: none may change it (a test that did would change the
+    physics of the tests after it and the key of every program traced for it)."""
     from jaxwalk.robot import load_robot
 
-    return load_robot("biped12")
+    robot = load_robot("biped12")
+    before = model_bytes(robot.mj_model)
+    yield robot
+    assert model_bytes(robot.mj_model) == before, "a test changed the shared biped12 model"
 
 
 @pytest.fixture(scope="session")

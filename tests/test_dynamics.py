@@ -1,5 +1,6 @@
 """Stance dynamics against MuJoCo's C library (mj_inverse, mj_jacSite, mj_kinematics)."""
 
+import copy
 import os
 import warnings
 
@@ -23,8 +24,10 @@ def random_states(robot, n, seed):
 
 
 def c_reference(robot, qpos, qvel, qacc, site):
-    """qfrc_inverse and the site Jacobian from MuJoCo C, constraints off (no contacts/limits)."""
-    m = robot.mj_model
+    """qfrc_inverse and the site Jacobian from MuJoCo C, constraints off (no contacts/limits).
+    On a copy of the robot's model: the robot itself is never changed (its programs' key,
+    `programs.robot_digest`, is its model's bytes)."""
+    m = copy.copy(robot.mj_model)
     m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
     d = mujoco.MjData(m)
     d.qpos[:], d.qvel[:], d.qacc[:] = qpos, qvel, qacc
