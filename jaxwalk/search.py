@@ -820,6 +820,7 @@ class CaseJob:
         self.main = Hosts().main  # the main process judges the starts and writes the files
         self.run = None  # run.json's record, on the main process
         self._warm = None  # (source, ctrl) found by `ready`, taken by `begin`
+        self.resumed_s = 0.0  # solve seconds of an interrupted earlier run (`saved`)
 
     def ready(self) -> bool:
         """Whether its starts may be admitted: no warm starts, or a case to take them from."""
@@ -891,7 +892,8 @@ class CaseJob:
             return None
         done = d["done"].astype(bool)
         self.log(f"  resumed: {int(done.sum())} of {self.n} starts finished by an earlier run")
-        return done, results, float(d["solve_s"])
+        self.resumed_s = float(d["solve_s"])  # counted into the case's wall time too
+        return done, results, self.resumed_s
 
     def finish(self, res, compile_s, solve_s):
         if not self.main:
@@ -899,9 +901,8 @@ class CaseJob:
         case, problem, log = self.case, self.problem, self.log
         log(f"case {case.name}: its last start is done")
         r = judge(problem, res, self.init_ctrl, self.n_ok, compile_s, solve_s, log)
-        self.run = _write_case(
-            case, self.out, problem, r, self.n_warm, self.source, self.t_start, log
-        )
+        t_start = self.t_start - self.resumed_s  # an interrupted run's solving included
+        self.run = _write_case(case, self.out, problem, r, self.n_warm, self.source, t_start, log)
         self.progress_path.unlink(missing_ok=True)  # run.json, written before, marks it complete
 
 

@@ -274,7 +274,7 @@ def test_a_case_keeps_its_finished_starts_in_its_progress_file(small_problem, tm
     job.keep(done, results, 12.5)
     assert [p.name for p in (tmp_path / "small").iterdir()] == [search.PROGRESS]
     got_done, got, solve_s = job.saved(job.x0)
-    assert got_done.tolist() == done.tolist() and solve_s == 12.5
+    assert got_done.tolist() == done.tolist() and solve_s == job.resumed_s == 12.5
     assert got.keys() == results.keys()
     for k, v in results.items():
         assert got[k].dtype == v.dtype and got[k].tobytes() == v.tobytes(), k
