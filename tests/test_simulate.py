@@ -211,8 +211,9 @@ def test_bench_stabiliser_walks_each_setting_as_simulate_does(biped, reference, 
 
 
 def test_the_default_stabiliser_walks_the_paper_optimum(biped):
-    """The certified paper optimum (tests/data/paper_optimum.npz, a copy of the 6.31 J step of
-    results/paper) walks 8 steps in the nominal model with the default gains; with the earlier
+    """The certified paper optimum (tests/data/paper_optimum.npz, a copy of the 6.31 J step
+    that results/paper held at commit b31ed81, start 127; the current run's best, start 106, is in
+    the same minimum) walks 8 steps in the nominal model with the default gains; with the earlier
     (k_p, k_c) = (2, 6) its lateral sway grew until it fell after 6 (bench stabiliser)."""
     plan = io.read_npz(Path(__file__).resolve().parent / "data" / "paper_optimum.npz")
     ref = Reference.from_plan(biped, plan, STRIDE, WIDTH)
