@@ -34,10 +34,11 @@ import mujoco
 import numpy as np
 import scipy.optimize
 
-from jaxwalk.config import Constraints
+from jaxwalk.config import Constraints, Solver
 from jaxwalk.dynamics import friction_qfrc
 from jaxwalk.robot import Robot
 
+TOL = Solver().tol  # the steps' feasibility rule, each limit in its own unit
 G = 9.81
 SIDES = ("left", "right")
 
@@ -218,11 +219,16 @@ def _split_qp(a_eq, b_eq, t_aff, t_lin, tau_scale, rots, bounds, fz_max, fz_scal
 
     if fz_max <= 0.0:  # the right foot carries nothing: the left foot's wrench is the total
         # (the one feasible point; SLSQP may call such a degenerate set "incompatible", as it
-        # did on an AMD EPYC at the ends of the shift)
+        # did on an AMD EPYC at the ends of the shift). Nothing is chosen here: this is the
+        # joined step's own state, so it is held to the steps' own rule, TOL in each unit (N
+        # for the force and friction rows, m for the CoP rows), not to the QP's precision.
         w = np.zeros(12)
         w[:6] = np.linalg.solve(a_eq[:, :6], b_eq)
-        violation = max(0.0, -inequalities(w).min()) / fz_scale
-        return w, violation < 1e-7, f"the left foot alone, violation {violation:.1e} of the weight"
+        rows = inequalities(w)
+        fz = (rots[0].T @ w[:3])[2]
+        unit = np.r_[np.ones(9), np.full(4, max(fz, 1e-3 * fz_scale))]  # the left foot's rows
+        excess = max(0.0, -(rows[:13] / unit).min())
+        return w, excess <= TOL, f"the left foot alone, limits exceeded by {excess:.1e} (N or m)"
 
     # Solved in units of the weight (forces) and the weight times 0.1 m (torques), so that
     # every variable and constraint is of order one.

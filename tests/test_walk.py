@@ -8,6 +8,7 @@ import pytest
 
 from jaxwalk import io, records
 from jaxwalk.cli import main
+from jaxwalk.config import Solver
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 
@@ -36,7 +37,9 @@ def test_a_walk_from_standing_to_standing(two_step_walk):
     # both double-support phases re-checked with MuJoCo C (rule, footprints, limits)
     for check in walk["double_support_check"].values():
         assert check["dynamics_residual"] < 1e-8 and check["sole_pose_error"] < 1e-9
-        assert max(v for k, v in check.items() if k.endswith("_excess")) < 1e-8
+        # the limits hold to the steps' own rule: where the shift meets a step, the state and
+        # the one wrench that carries it are that step's, certified to Solver.tol per unit
+        assert max(v for k, v in check.items() if k.endswith("_excess")) <= Solver().tol
     for side in ("before", "after"):
         share = io.read_npz(out / f"weight_shift_{side}.npz")["share"]
         assert abs(share[-1 if side == "before" else 0]) < 1e-9  # right foot unloaded there
