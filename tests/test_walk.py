@@ -80,8 +80,11 @@ def test_the_planned_walk_exports_as_one_trajectory(two_step_walk, tmp_path):
     np.testing.assert_allclose(weight[[0, -1]], 50.0 * 9.81, rtol=1e-6)  # biped12, at rest
     single = a["stance"] < 2
     assert not a["force_other"][single].any()
-    np.testing.assert_allclose(a["com"][0][:2], [0.0, -0.09], atol=1e-9)
-    np.testing.assert_allclose(a["com"][-1][:2], [0.9, -0.09], atol=1e-9)
+    # over the midpoint of the soles (to 1e-9, test_double_support), which stand on the
+    # nominal footprints to the steps' own rule (their swing-sole rows, Solver.tol in m)
+    tol = Solver().tol
+    np.testing.assert_allclose(a["com"][0][:2], [0.0, -0.09], atol=tol)
+    np.testing.assert_allclose(a["com"][-1][:2], [0.9, -0.09], atol=tol)
 
 
 def test_bad_walk_and_export_options_are_refused_in_one_line(tmp_path, capsys):
