@@ -23,7 +23,6 @@ stationarity residual.
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
@@ -56,15 +55,20 @@ class Certificate(NamedTuple):
 
 
 def kkt(problem: P.Problem, x, lam_eq, lam_in, tol=TOL, stat_tol=STAT_TOL, comp_tol=COMP_TOL):
-    """The certificate of one start (traceable: jit or vmap it; `certify` does)."""
-    fun = P.nlp(problem)
+    """The certificate of one start (traceable: jit or vmap it; `certify` jits it)."""
+    return _kkt(problem, x, lam_eq, lam_in, tol, stat_tol, comp_tol)[0]
+
+
+def _kkt(problem, x, lam_eq, lam_in, tol, stat_tol, comp_tol):
+    """(Certificate, the exact derivatives (f, c_eq, c_in, grad f, J_eq, J_in)) of one start.
+
+    The gradient of the Lagrangian is formed from the dense forward-mode Jacobian, the one the
+    least-squares multipliers need too, so that a layout compiles one program for both (a
+    reverse-mode gradient through the inverse dynamics compiled as long again)."""
+    parts = P.nlp_jacobian(problem)(x)
+    _, _, c_in, g, j_eq, j_in = parts
     lam_in = jnp.maximum(lam_in, 0.0)
-
-    def lagrangian(x):
-        f, ce, ci = fun(x)
-        return f + jnp.dot(lam_eq, ce) + jnp.dot(lam_in, ci), ci
-
-    grad, c_in = jax.grad(lagrangian, has_aux=True)(x)
+    grad = g + j_eq.T @ lam_eq + j_in.T @ lam_in
     n_mult = lam_eq.shape[-1] + lam_in.shape[-1]
     mean = (jnp.sum(jnp.abs(lam_eq)) + jnp.sum(lam_in)) / n_mult
     s_d = jnp.maximum(S_MAX, mean) / S_MAX
@@ -75,13 +79,14 @@ def kkt(problem: P.Problem, x, lam_eq, lam_in, tol=TOL, stat_tol=STAT_TOL, comp_
     max_v = jnp.max(jnp.stack(list(viol.values())))
     feasible = max_v <= tol
     ok = feasible & (stat <= stat_tol) & (comp <= comp_tol)
-    return Certificate(ok, feasible, max_v, stat, comp, s_d, s_c)
+    return Certificate(ok, feasible, max_v, stat, comp, s_d, s_c), parts
 
 
 @jax.jit
-def _certify_batch(problem, x, lam_eq, lam_in, tols):  # one program per robot and layout
-    problem = problem.astype(x.dtype)
-    return jax.vmap(lambda *a: kkt(problem, *a, *tols))(x, lam_eq, lam_in)
+def _point(problem, x, lam_eq, lam_in, tols):
+    """One program per robot and layout, whatever the number of points: a batch is certified
+    point by point, so a point's certificate is the same bits in any batch."""
+    return _kkt(problem.astype(x.dtype), x, lam_eq, lam_in, *tols)
 
 
 def certify(
@@ -103,11 +108,12 @@ def certify(
       tol, stat_tol, comp_tol: feasibility (own units), stationarity and complementarity
         tolerances (the case's `solver.tol`, `solver.stat_tol`, `solver.comp_tol`).
     """
-    x = jnp.asarray(x, jnp.float64)
+    x = np.asarray(x, np.float64)
     one = x.ndim == 1
-    args = [jnp.atleast_2d(jnp.asarray(a, jnp.float64)) for a in (x, lam_eq, lam_in)]
-    tols = jnp.asarray([tol, stat_tol, comp_tol], jnp.float64)
-    out = jax.tree.map(np.asarray, _certify_batch(problem, *args, tols))
+    x, lam_eq, lam_in = (np.atleast_2d(np.asarray(a, np.float64)) for a in (x, lam_eq, lam_in))
+    tols = np.asarray([tol, stat_tol, comp_tol], np.float64)
+    each = [jax.tree.map(np.asarray, _point(problem, *a, tols)[0]) for a in zip(x, lam_eq, lam_in)]
+    out = Certificate(*(np.array([getattr(c, f) for c in each]) for f in Certificate._fields))
     return jax.tree.map(lambda a: a[0], out) if one else out
 
 
@@ -177,11 +183,20 @@ def certify_kkt_point(
 
 
 def jacobian(problem: P.Problem):
-    """`problem.nlp_jacobian`, compiled once per robot and layout: x -> (f, c_eq, c_in,
-    grad f, J_eq, J_in) at one point."""
-    return functools.partial(_jacobian, problem)
+    """`problem.nlp_jacobian` at one point: x -> (f, c_eq, c_in, grad f, J_eq, J_in), by the
+    certificate's own program (compiled once per robot and layout)."""
+
+    def jac(x):
+        # host arrays, as `certify` passes them: a device array (the result of a jitted
+        # function) is committed to its device, and a committed argument is another program
+        x = np.asarray(x)
+        zeros = [np.zeros(n, x.dtype) for n in _rows(problem)]
+        return _point(problem, x, *zeros, np.asarray([TOL, STAT_TOL, COMP_TOL], x.dtype))[1]
+
+    return jac
 
 
-@jax.jit
-def _jacobian(problem, x):
-    return P.nlp_jacobian(problem.astype(x.dtype))(x)
+def _rows(problem: P.Problem):
+    """(m_eq, m_in): the NLP's numbers of equality and inequality rows."""
+    rows = P.nlp_rows(problem)
+    return len(rows["eq"]), len(rows["in"])

@@ -107,11 +107,13 @@ def test_knee_range_override(biped):
 
 
 def _random_points(problem, n, seed=0):
+    """n <= 3 random points near the arc guesses: always drawn as 3 guesses, so that a layout's
+    guess program compiles once for every test (a batch of 1 is another program)."""
     from jaxwalk.search import initial_guesses  # jitted: traced once, not op by op
 
-    ctrl, _ = initial_guesses(problem, jax.random.PRNGKey(seed), n, "arc", "float64")
+    ctrl, _ = initial_guesses(problem, jax.random.PRNGKey(seed), 3, "arc", "float64")
     rng = np.random.default_rng(seed)
-    return problem.x_of(ctrl) + 0.05 * rng.standard_normal((n, problem.n_free))
+    return (problem.x_of(ctrl) + 0.05 * rng.standard_normal((3, problem.n_free)))[:n]
 
 
 def fixed_case(kind: str) -> CaseConfig:
@@ -132,6 +134,22 @@ def fixed_case(kind: str) -> CaseConfig:
     return dataclasses.replace(
         base, start_state=BoundaryState(qd=qd), end_state=BoundaryState(q=q_end, swing_x=0.3)
     )
+
+
+def dense_jacobian(problem):
+    """x -> (f, c_eq, c_in, grad f, J_eq, J_in). The paper's: the certificate's own program
+    (`certify.jacobian`, compiled for `test_certify` too). A fixed step's: `problem.nlp_jacobian`
+    op by op, for these few points a tenth of the time its program takes to compile (about
+    100 s on 2 cores for each layout: the inverse dynamics unrolled body by body)."""
+    if problem.case.periodic:
+        return certify.jacobian(problem)
+    fun = P.nlp_jacobian(problem)
+
+    def jac(x):
+        with jax.disable_jit():
+            return [np.asarray(a) for a in fun(jnp.asarray(x))]
+
+    return jac
 
 
 # (problem fixture or fixed case, the number of equality rows)
@@ -158,7 +176,7 @@ def test_constraint_jacobian_is_well_posed(nlp_problem):
     of one joint at several via points, under one bound), and at rest the stance ankle's torques
     are m g times the ZMP (torque and ZMP rows at the boundary). For every parallel pair the
     test asserts that: their zero sets, parallel planes, lie apart (linearised at the point)."""
-    jac = certify.jacobian(nlp_problem)
+    jac = dense_jacobian(nlp_problem)
     names = [g for g in P.EQ_GROUPS + P.IN_GROUPS for _ in P.row_samples(nlp_problem)[g]]
     for x in _random_points(nlp_problem, 3):
         _, c_eq, c_in, _, j_eq, j_in = (np.asarray(a) for a in jac(x))
@@ -182,16 +200,24 @@ def test_nlp_jacobian_matches_forward_mode(paper):
     fun = P.nlp(paper)
     f, c_eq, c_in, g, j_eq, j_in = certify.jacobian(paper)(x)
     je, ji = jax.jacfwd(lambda x: fun(x)[1:])(x)
+    for value, ref in zip((f, c_eq, c_in), fun(x)):  # the primal too
+        np.testing.assert_allclose(value, ref, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(g, jax.grad(lambda x: fun(x)[0])(x), rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(j_eq, je, rtol=1e-10, atol=1e-9)
     np.testing.assert_allclose(j_in, ji, rtol=1e-10, atol=1e-8)
 
 
 def test_gradient_matches_finite_differences(nlp_problem):
-    """The NLP's exact derivatives against central differences in float64."""
+    """The NLP's exact derivatives against central differences in float64 (`problem.nlp` op by
+    op: compiled, it would be another program of the layout's inverse dynamics)."""
     x = _random_points(nlp_problem, 1, seed=2)[0]
-    fun = jax.jit(P.nlp(nlp_problem))
-    _, _, c_in, g, j_eq, j_in = certify.jacobian(nlp_problem)(x)
+    _, _, c_in, g, j_eq, j_in = dense_jacobian(nlp_problem)(x)
+    nlp = P.nlp(nlp_problem)
+
+    def fun(x):
+        with jax.disable_jit():
+            return nlp(jnp.asarray(x))
+
     rng = np.random.default_rng(0)
     for _ in range(3):
         d = rng.standard_normal(x.shape)
@@ -212,14 +238,13 @@ def test_structured_model_matches_dense(nlp_problem):
     layout, the swing pose at t = 0 and t_f; given_end's layout is contiguous, as the paper's."""
     x = _random_points(nlp_problem, 1, seed=3)[0]
     model = P.nlp_model(nlp_problem)
-    _, _, _, grad_f, j_eq, j_in = (np.asarray(a) for a in certify.jacobian(nlp_problem)(x))
+    _, _, _, grad_f, j_eq, j_in = (np.asarray(a) for a in dense_jacobian(nlp_problem)(x))
     rng = np.random.default_rng(1)
     w_eq = rng.standard_normal(len(j_eq))
     w_in = rng.uniform(0, 1, len(j_in)) * (rng.uniform(size=len(j_in)) > 0.8)
     s = rng.standard_normal(x.shape)
     g_eq, g_in = np.full(len(j_eq), 2.0), 3.0 * (w_in > 0)
 
-    @jax.jit  # one program for every product: one compile
     def products(x, w_eq, w_in, s, g_eq, g_in):
         lin = model.linearize(x)
         _, d1, _ = model.phi(lin.power)
@@ -233,7 +258,8 @@ def test_structured_model_matches_dense(nlp_problem):
             "gram": model.gram(lin, zero, g_eq, g_in),
         }
 
-    out = products(x, w_eq, w_in, s, g_eq, g_in)
+    with jax.disable_jit():  # op by op: a program of the float64 model compiles for ~100 s
+        out = products(x, w_eq, w_in, s, g_eq, g_in)
     ref = {
         "vjp": grad_f + j_eq.T @ w_eq + j_in.T @ w_in,
         "jvp_eq": j_eq @ s,

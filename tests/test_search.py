@@ -290,8 +290,8 @@ def test_every_gait_of_a_layout_runs_the_programs_compiled_for_another(small_pro
     """The gait's numbers are arguments of the compiled search, not constants: another stride,
     width, step time, floor clearance and speed limit, with SMALL's sizes, compile nothing (the
     guesses, the solve, the assessment and the certificate) and give that gait's own numbers:
-    its exact cost, violations and certificate recomputed by programs compiled for it alone
-    (its numbers baked in as constants) agree to rounding."""
+    its exact cost and violations recomputed by programs compiled for it alone (its numbers
+    baked in as constants), and a certificate computed op by op, agree to rounding."""
     from jaxwalk import certify
 
     other = dataclasses.replace(
@@ -310,7 +310,7 @@ def test_every_gait_of_a_layout_runs_the_programs_compiled_for_another(small_pro
     x0 = small_problem.x_of(jnp.asarray(sol["ctrl"][0]))
     certify.certify(small_problem, x0, sol["lam_eq"][0], sol["lam_in"][0])
     certify.jacobian(small_problem)(x0)
-    jitted = [certify._certify_batch, certify._jacobian]
+    jitted = [certify._point]
     before = [f._cache_size() for f in jitted], dict(programs.counts), set(programs._calls)
     r = search.global_search(
         prob, n_starts=4, seed=3, strategy="arc", log=lambda s: None, progress=False
@@ -327,14 +327,15 @@ def test_every_gait_of_a_layout_runs_the_programs_compiled_for_another(small_pro
     viol = search.jax.jit(lambda c: search.P.violations(prob, c))(ctrl)
     for g, v in viol.items():
         np.testing.assert_allclose(np.asarray(v), r.violation[g], rtol=1e-9, atol=1e-12)
-    x = prob.x_of(ctrl)
-    sol = r.solver
-    baked = search.jax.jit(search.jax.vmap(lambda *a: certify.kkt(prob, *a)))(
-        x, jnp.asarray(sol.lam_eq, jnp.float64), jnp.asarray(sol.lam_in, jnp.float64)
-    )
-    traced = certify.certify(prob, x, sol.lam_eq, sol.lam_in)
-    np.testing.assert_allclose(traced.stationarity, np.asarray(baked.stationarity), rtol=1e-7)
-    np.testing.assert_allclose(traced.max_violation, np.asarray(baked.max_violation), atol=1e-12)
+    # the certificate of one point evaluated op by op, with this gait's numbers as they are
+    # (a jit of the dense Jacobian with them baked in would compile for as long as the search)
+    x = np.asarray(prob.x_of(ctrl))[0]
+    lam = np.asarray(r.solver.lam_eq[0], np.float64), np.asarray(r.solver.lam_in[0], np.float64)
+    with search.jax.disable_jit():
+        eager = certify.kkt(prob, jnp.asarray(x), *map(jnp.asarray, lam))
+    traced = certify.certify(prob, x, *lam)
+    np.testing.assert_allclose(traced.stationarity, float(eager.stationarity), rtol=1e-7)
+    np.testing.assert_allclose(traced.max_violation, float(eager.max_violation), atol=1e-12)
     # and they are this gait's: the swing sole ends on its own footprint
     assert np.all(r.violation["swing_position"][r.converged] <= 1e-3)
 

@@ -1,16 +1,17 @@
 """A sweep killed mid-way resumes: finished cases are kept as they are, the rest is completed;
 and the same case and seed give bit-identical files in another process, whatever lanes of
-whatever pool they are solved in.
+the pool they are solved in, and (-m slow) on two devices or in two processes.
 
 Runs the real CLI in a child process on a small 3-case sweep (seeds 3, 1 and 3 again of
-`test_search`'s SMALL case), whose cases share one pool of 12 lanes: kill -9 once the first
-case's run.json is written, then rerun to completion on two devices (forced host devices, 4
-lanes each: the two cases left in 8 lanes). The first child uses the session's persistent
-compilation cache (conftest), and its case is SMALL's in every setting that reaches the
-compiled programs but the number of lanes. The third case, made by the rerun on the second
-device, repeats the first, made by the killed process in lanes 0-3 of 12 on one device: the
-same bytes. Slow (two jax start-ups, two small solves, the two-device programs compile). Then
-(-m slow) the whole sweep in two processes of two devices: the same bytes again.
+`test_search`'s SMALL case), whose cases share one pool of 4 lanes, SMALL's own: kill -9 once
+the first case's run.json is written, then rerun to completion. Both children use the
+session's persistent compilation cache (conftest) and SMALL's stored programs, so they compile
+nothing. The third case, made by the rerun in lanes that seed1's starts had used first,
+repeats the first, made by the killed process: the same bytes.
+
+Slow (-m slow): the sweep again on two forced host devices (2 lanes each), and in two processes
+of two devices each, byte for byte the same. Those children compile every program afresh (the
+device count is an XLA flag, part of every program's cache key): about 7 minutes here.
 """
 
 import dataclasses
@@ -78,8 +79,8 @@ def two_devices():
 
 @pytest.fixture(scope="module")
 def resumed(tmp_path_factory):
-    """The sweep killed once its first case is written, and rerun to completion on two devices:
-    (folder, the first run's run.json times, the rerun's stdout)."""
+    """The sweep killed once its first case is written, and rerun to completion, both in SMALL's
+    pool of 4 lanes: (folder, the first run's run.json times, the rerun's stdout)."""
     tmp_path = tmp_path_factory.mktemp("resume")
     toml, out = tmp_path / "tiny.toml", tmp_path / "out"
     toml.write_text(SWEEP)
@@ -89,8 +90,9 @@ def resumed(tmp_path_factory):
     log = tmp_path / "first.log"
     with open(log, "wb") as f:
         child = subprocess.Popen(
-            sweep_cmd(toml, out), stdout=f, stderr=subprocess.STDOUT, env=env, cwd=tmp_path
-        )
+            [*sweep_cmd(toml, out), "--pool", "4"], stdout=f, stderr=subprocess.STDOUT,
+            env=env, cwd=tmp_path,
+        )  # fmt: skip
         try:
             deadline = time.monotonic() + TIMEOUT
             first = out / CASES[0] / "run.json"
@@ -113,7 +115,7 @@ def resumed(tmp_path_factory):
 
     rerun = subprocess.run(
         [*sweep_cmd(toml, out), "--pool", "4"], capture_output=True, text=True,
-        env=two_devices(), cwd=tmp_path, timeout=TIMEOUT,
+        env=env, cwd=tmp_path, timeout=TIMEOUT,
     )  # fmt: skip
     assert rerun.returncode == 0, rerun.stdout + rerun.stderr
     return out, before, rerun.stdout
@@ -130,15 +132,11 @@ def test_killed_sweep_resumes(resumed):
         said = [line for line in stdout.splitlines() if line.startswith(f"case {name}:")]
         assert said and said[0].endswith("skipped"), stdout
     assert "again" not in before  # made by the rerun, from the same case and seed as seed0
-    # ... in another process, on the second of two devices (lanes 4-7 of 8), where seed0 had
-    # lanes 0-3 of 12 on one device
-    assert "solving in 8 lanes (2 devices)" in stdout, stdout
+    # ... in another process, in lanes that seed1's starts had used first
+    assert "solving in 4 lanes (1 device)" in stdout, stdout
+    assert "(stored programs so far: 0 traced, " in stdout, stdout  # nothing traced anew
     assert_same_case(out / "seed0", out / "again")
     first, again = (io.read_json(out / n / "run.json")["summary"] for n in ("seed0", "again"))
-    machine, again_machine = first.pop("versions")["machine"], again.pop("versions")["machine"]
-    assert (len(machine["devices"]), len(again_machine["devices"])) == (1, 2)
-    unlike = {"devices": None, "xla_flags": None}  # the rerun's: 2 devices, forced by a flag
-    assert {**machine, **unlike} == {**again_machine, **unlike}
     assert first == again
 
 
@@ -149,6 +147,29 @@ def assert_same_case(made, remade):
         assert a.keys() == b.keys()
         for key in a:
             assert a[key].tobytes() == b[key].tobytes(), f"{remade / name}: {key} differs"
+
+
+@pytest.mark.slow
+def test_two_devices_write_the_files_of_one(resumed, tmp_path):
+    """The same sweep on two forced host devices of 2 lanes each (4 lanes, as in `resumed`):
+    every case's files byte for byte those of the one-device run."""
+    reference, _, _ = resumed
+    toml, out = tmp_path / "tiny.toml", tmp_path / "out"
+    toml.write_text(SWEEP)
+    run = subprocess.run(
+        [*sweep_cmd(toml, out), "--pool", "2"], capture_output=True, text=True,
+        env=two_devices(), cwd=tmp_path, timeout=TIMEOUT,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "solving in 4 lanes (2 devices)" in run.stdout, run.stdout
+    for name in CASES:
+        assert_same_case(reference / name, out / name)
+        got, ref = (io.read_json(d / name / "run.json")["summary"] for d in (out, reference))
+        machine, ref_machine = got.pop("versions")["machine"], ref.pop("versions")["machine"]
+        assert (len(ref_machine["devices"]), len(machine["devices"])) == (1, 2)
+        unlike = {"devices": None, "xla_flags": None}  # 2 devices, forced by a flag
+        assert {**machine, **unlike} == {**ref_machine, **unlike}
+        assert got == ref
 
 
 # Slow: only process 0 writes jax's persistent compilation cache, so process 1 compiles its
