@@ -99,7 +99,8 @@ def test_gradient_matches_central_differences(biped):
         return jnp.sum(wt * o.tau) + jnp.sum(ww * o.wrench) + jnp.sum(o.zmp)
 
     f = jax.jit(scalar)
-    grads = jax.jit(jax.grad(scalar, argnums=(0, 1, 2)))(q, qd, qdd)
+    with jax.disable_jit():  # op by op: the reverse pass compiles for longer than it runs
+        grads = jax.grad(scalar, argnums=(0, 1, 2))(q, qd, qdd)
     eps = 1e-6
     for arg in range(3):
         x = [q, qd, qdd]

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from test_problem import fixed_case
 
-from jaxwalk import guess, spline
 from jaxwalk import problem as P
+from jaxwalk import search, spline
 from jaxwalk.config import BoundaryState, CaseConfig, ConfigError, load_sweep
 from jaxwalk.search import prepare
 
@@ -111,10 +111,8 @@ def test_fixed_guesses_stand_on_their_footprints(biped):
     kept exactly; starts differ (their random poses and mid-step excursions)."""
     case = dataclasses.replace(fixed_case("free_ends"), n_starts=3)
     prob = P.make_problem(biped, case)
-    for strategy in ("arc", "line"):
-        ctrl, n_ok = jax.jit(
-            lambda k, s=strategy: guess.initial_guesses(prob, k, 3, s, jnp.float64)
-        )(jax.random.PRNGKey(0))
+    for strategy in ("arc", "line"):  # the search's programs (test_problem's arc points too)
+        ctrl, n_ok = search.initial_guesses(prob, jax.random.PRNGKey(0), 3, strategy, "float64")
         assert int(n_ok) == 3
         ev = P.evaluate(prob, ctrl, prob.via_basis)
         g = P.groups(prob, ev)

@@ -38,16 +38,17 @@ def test_ik_places_both_soles_on_their_footprints(prob):
 
 
 def test_arc_guess_clears_the_floor_better_than_the_line(prob):
+    from jaxwalk.search import initial_guesses  # the search's own programs
+
     key = jax.random.PRNGKey(2)
+    violations = jax.jit(P.violations)  # the problem an argument: one program for both
     viol = {}
     for strategy in ("line", "arc"):
-        ctrl, _ = jax.jit(lambda k, s=strategy: guess.initial_guesses(prob, k, 6, s, jnp.float64))(
-            key
-        )
+        ctrl, _ = initial_guesses(prob, key, 6, strategy, "float64")
         assert ctrl.shape == (6, 12, prob.n_ctrl)
-        viol[strategy] = np.asarray(jax.jit(lambda c: P.violations(prob, c))(ctrl)["floor"])
+        v = violations(prob, ctrl)
+        viol[strategy] = np.asarray(v["floor"])
         # both guesses are periodic and start on the footprint
-        v = jax.jit(lambda c: P.violations(prob, c))(ctrl)
         assert float(jnp.max(v["swing_position"])) < 1e-3
     c = prob.case.constraints
     assert np.all(viol["line"] > 0.9 * c.floor_clearance)  # the line drags the foot along the floor
