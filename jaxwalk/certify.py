@@ -186,17 +186,14 @@ def jacobian(problem: P.Problem):
     """`problem.nlp_jacobian` at one point: x -> (f, c_eq, c_in, grad f, J_eq, J_in), by the
     certificate's own program (compiled once per robot and layout)."""
 
+    rows = P.nlp_rows(problem)
+    sizes = len(rows["eq"]), len(rows["in"])
+
     def jac(x):
         # host arrays, as `certify` passes them: a device array (the result of a jitted
         # function) is committed to its device, and a committed argument is another program
         x = np.asarray(x)
-        zeros = [np.zeros(n, x.dtype) for n in _rows(problem)]
+        zeros = [np.zeros(n, x.dtype) for n in sizes]
         return _point(problem, x, *zeros, np.asarray([TOL, STAT_TOL, COMP_TOL], x.dtype))[1]
 
     return jac
-
-
-def _rows(problem: P.Problem):
-    """(m_eq, m_in): the NLP's numbers of equality and inequality rows."""
-    rows = P.nlp_rows(problem)
-    return len(rows["eq"]), len(rows["in"])

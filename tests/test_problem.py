@@ -136,20 +136,22 @@ def fixed_case(kind: str) -> CaseConfig:
     )
 
 
+def op_by_op(fun):
+    """fun run without compiling it: for a few points a tenth of the time a program of the
+    layout's inverse dynamics takes to compile (about 100 s on 2 cores: unrolled body by body)."""
+
+    def run(*args):
+        with jax.disable_jit():
+            return fun(*map(jnp.asarray, args))
+
+    return run
+
+
 def dense_jacobian(problem):
     """x -> (f, c_eq, c_in, grad f, J_eq, J_in). The paper's: the certificate's own program
     (`certify.jacobian`, compiled for `test_certify` too). A fixed step's: `problem.nlp_jacobian`
-    op by op, for these few points a tenth of the time its program takes to compile (about
-    100 s on 2 cores for each layout: the inverse dynamics unrolled body by body)."""
-    if problem.case.periodic:
-        return certify.jacobian(problem)
-    fun = P.nlp_jacobian(problem)
-
-    def jac(x):
-        with jax.disable_jit():
-            return [np.asarray(a) for a in fun(jnp.asarray(x))]
-
-    return jac
+    op by op."""
+    return certify.jacobian(problem) if problem.case.periodic else op_by_op(P.nlp_jacobian(problem))
 
 
 # (problem fixture or fixed case, the number of equality rows)
@@ -211,12 +213,8 @@ def test_gradient_matches_finite_differences(nlp_problem):
     """The NLP's exact derivatives against central differences in float64 (`problem.nlp` op by
     op: compiled, it would be another program of the layout's inverse dynamics)."""
     x = _random_points(nlp_problem, 1, seed=2)[0]
-    _, _, c_in, g, j_eq, j_in = dense_jacobian(nlp_problem)(x)
-    nlp = P.nlp(nlp_problem)
-
-    def fun(x):
-        with jax.disable_jit():
-            return nlp(jnp.asarray(x))
+    _, _, c_in, g, j_eq, j_in = (np.asarray(a) for a in dense_jacobian(nlp_problem)(x))
+    fun = op_by_op(P.nlp(nlp_problem))
 
     rng = np.random.default_rng(0)
     for _ in range(3):
@@ -258,8 +256,7 @@ def test_structured_model_matches_dense(nlp_problem):
             "gram": model.gram(lin, zero, g_eq, g_in),
         }
 
-    with jax.disable_jit():  # op by op: a program of the float64 model compiles for ~100 s
-        out = products(x, w_eq, w_in, s, g_eq, g_in)
+    out = op_by_op(products)(x, w_eq, w_in, s, g_eq, g_in)
     ref = {
         "vjp": grad_f + j_eq.T @ w_eq + j_in.T @ w_in,
         "jvp_eq": j_eq @ s,
