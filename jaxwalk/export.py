@@ -54,17 +54,30 @@ COLUMNS = (
 )
 
 
-@functools.partial(jax.jit, static_argnames=("robot",))
-def _plan_at(robot, q, qd, qdd):
-    """Torques, contact force, ZMP (stance sole frame), COM and its velocity of one left-stance
-    step at joint states (K, 12) each."""
+CHUNK = 256  # joint states per call of the compiled plan: one program per robot, any length
 
+
+@functools.partial(jax.jit, static_argnames=("robot",))
+def _plan_chunk(robot, q, qd, qdd):
     def com(q):
         return stance_dynamics(robot, q, qd, qdd, "left").com
 
     out = stance_dynamics(robot, q, qd, qdd, "left")
     com_vel = jax.jvp(com, (q,), (qd,))[1]  # the stance sole is at rest: d com / dt = J qd
     return out.tau, out.wrench[..., :3], out.zmp, out.com, com_vel
+
+
+def _plan_at(robot, q, qd, qdd):
+    """Torques, contact force, ZMP (stance sole frame), COM and its velocity of one left-stance
+    step at joint states (K, 12) each (numpy), CHUNK states at a time: an export of any length
+    runs the one program (each state's values are its own, whatever else is in the chunk)."""
+    k = len(q)
+    pad = -k % CHUNK
+    # padded with the last state: valid joint angles, so the padding evaluates like the rest
+    q, qd, qdd = (np.concatenate([a, np.repeat(a[-1:], pad, 0)]) for a in (q, qd, qdd))
+    parts = [_plan_chunk(robot, *(a[i : i + CHUNK] for a in (q, qd, qdd))) for i in
+             range(0, len(q), CHUNK)]  # fmt: skip
+    return tuple(np.concatenate([np.asarray(p[j]) for p in parts])[:k] for j in range(5))
 
 
 def export_trajectory(case_dir, *, rate: float, steps: int) -> dict[str, np.ndarray]:

@@ -43,3 +43,22 @@ def paper(biped):
     from jaxwalk.problem import make_problem
 
     return make_problem(biped, CaseConfig(name="paper"))
+
+
+# Under pytest-xdist (`-n 2 --dist loadgroup`, pyproject.toml's default) each group of modules
+# runs in one worker: the modules that share a layout's compiled programs (SMALL's search and the
+# sweep that resumes on its stored programs; the paper layout's certificate) compile them once,
+# and a module's fixtures are built once. Every other module is a group of its own.
+SHARED = {
+    "test_search.py": "small_layout",
+    "test_sweep_resume.py": "small_layout",
+    "test_problem.py": "paper_layout",
+    "test_certify.py": "paper_layout",
+    "test_peers.py": "paper_layout",
+    "test_sole_polygon.py": "paper_layout",
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(SHARED.get(item.path.name, item.path.name)))

@@ -8,7 +8,6 @@ import mujoco
 import numpy as np
 import pytest
 
-from jaxwalk.dynamics import stance_dynamics_jit
 from jaxwalk.robot import load_robot
 
 
@@ -29,10 +28,10 @@ def test_it_loads_as_shipped(robot):
 
 @pytest.mark.parametrize("stance", ["left", "right"])
 def test_its_dynamics_reproduce_mj_inverse(robot, stance):
-    from test_dynamics import c_reference, random_states  # tests/ is on sys.path
+    from test_dynamics import c_reference, dynamics_op_by_op, random_states  # tests/ on sys.path
 
     q, qd, qdd = random_states(robot, 6, seed=3)
-    out = stance_dynamics_jit(robot, q, qd, qdd, stance)
+    out = dynamics_op_by_op(robot, q, qd, qdd, stance)
     m = robot.mj_model
     body, offset = robot.sole[stance].body, robot.sole[stance].offset
     rows = np.r_[0:6, robot.leg_dofs]
@@ -93,14 +92,14 @@ def test_its_planned_torques_overcome_the_joint_friction_mujoco_simulates(robot)
     leaves out. The planned torques hold it: applied in MuJoCo's forward dynamics with that
     friction on (contacts off, the planned contact wrench applied at the stance sole), they give
     back the planned accelerations; without the friction term they do not."""
-    from test_dynamics import random_states  # tests/ is on sys.path
+    from test_dynamics import dynamics_op_by_op, random_states  # tests/ is on sys.path
 
     from jaxwalk.dynamics import joint_friction
 
     assert robot.joint_friction.max() == pytest.approx(1.0)
     q, qd, qdd = random_states(robot, 4, seed=5)
     qd = np.where(np.abs(qd) < 0.3, 0.3 * np.sign(qd + 1e-12), qd)  # every joint sliding
-    out = stance_dynamics_jit(robot, q, qd, qdd, "left")
+    out = dynamics_op_by_op(robot, q, qd, qdd, "left")
     m = mujoco.MjModel.from_xml_path(str(robot.mjcf_path))
     m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT  # the wrench stands in for it
     m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_ACTUATION  # its servos: torques applied

@@ -12,6 +12,8 @@ import pytest
 
 from jaxwalk.dynamics import friction_qfrc, stance_dynamics, stance_dynamics_jit
 
+N = 20  # states per batch: every compiled check below is one program per stance (20, 12)
+
 
 def random_states(robot, n, seed):
     """Random leg states inside the joint ranges."""
@@ -21,6 +23,13 @@ def random_states(robot, n, seed):
     qd = rng.uniform(-2, 2, size=(n, 12))
     qdd = rng.uniform(-20, 20, size=(n, 12))
     return q, qd, qdd
+
+
+def dynamics_op_by_op(robot, q, qd, qdd, stance):
+    """stance_dynamics run without compiling it: for another robot's check at a few states, a
+    second or two instead of a program of its own (about 10 s to compile on 2 cores)."""
+    with jax.disable_jit():
+        return stance_dynamics(robot, q, qd, qdd, stance)
 
 
 def c_reference(robot, qpos, qvel, qacc, site):
@@ -40,7 +49,7 @@ def c_reference(robot, qpos, qvel, qacc, site):
 
 @pytest.mark.parametrize("stance", ["left", "right"])
 def test_torques_and_wrench_reproduce_mj_inverse(biped, stance):
-    q, qd, qdd = random_states(biped, 20, seed=1 if stance == "left" else 2)
+    q, qd, qdd = random_states(biped, N, seed=1 if stance == "left" else 2)
     out = stance_dynamics_jit(biped, q, qd, qdd, stance)
     assert out.tau.dtype == jnp.float64
     site = mujoco.mj_name2id(biped.mj_model, mujoco.mjtObj.mjOBJ_SITE, f"{stance}_sole")
@@ -54,7 +63,7 @@ def test_torques_and_wrench_reproduce_mj_inverse(biped, stance):
 
 @pytest.mark.parametrize("stance", ["left", "right"])
 def test_stance_sole_pinned_per_mujoco_kinematics(biped, stance):
-    q, qd, qdd = random_states(biped, 10, seed=3)
+    q, qd, qdd = random_states(biped, N, seed=3)
     out = stance_dynamics_jit(biped, q, qd, qdd, stance)
     m = biped.mj_model
     site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{stance}_sole")
@@ -80,7 +89,7 @@ def test_stance_sole_pinned_per_mujoco_kinematics(biped, stance):
 
 
 def test_zmp_of_a_robot_standing_still_is_the_com_projection(biped):
-    q, _, _ = random_states(biped, 8, seed=4)
+    q, _, _ = random_states(biped, N, seed=4)
     z = np.zeros_like(q)
     out = stance_dynamics_jit(biped, q, z, z, "left")
     np.testing.assert_allclose(out.zmp, out.com[:, :2], atol=1e-12)
@@ -90,39 +99,44 @@ def test_zmp_of_a_robot_standing_still_is_the_com_projection(biped):
 
 
 def test_gradient_matches_central_differences(biped):
-    q, qd, qdd = random_states(biped, 3, seed=5)
+    """The reverse pass, op by op (compiled, it takes longer than it runs here), against central
+    differences of the compiled forward pass: a state's outputs depend on that state only, so
+    one column perturbed in all N states at once gives N rows of finite differences."""
+    q, qd, qdd = random_states(biped, N, seed=5)
     rng = np.random.default_rng(6)
-    wt, ww = rng.normal(size=(3, 12)), rng.normal(size=(3, 6))
+    wt, ww = rng.normal(size=(N, 12)), rng.normal(size=(N, 6))
+
+    def per_state(o):  # (N,) one weighted sum of each state's torques, wrench and ZMP
+        return jnp.sum(wt * o.tau, -1) + jnp.sum(ww * o.wrench, -1) + jnp.sum(o.zmp, -1)
 
     def scalar(q, qd, qdd):
-        o = stance_dynamics(biped, q, qd, qdd, "left")
-        return jnp.sum(wt * o.tau) + jnp.sum(ww * o.wrench) + jnp.sum(o.zmp)
+        return jnp.sum(per_state(stance_dynamics(biped, q, qd, qdd, "left")))
 
-    f = jax.jit(scalar)
-    with jax.disable_jit():  # op by op: the reverse pass compiles for longer than it runs
+    with jax.disable_jit():
         grads = jax.grad(scalar, argnums=(0, 1, 2))(q, qd, qdd)
     eps = 1e-6
     for arg in range(3):
-        x = [q, qd, qdd]
         g_fd = np.zeros_like(q)
-        for idx in np.ndindex(q.shape):
-            xp = [a.copy() for a in x]
-            xm = [a.copy() for a in x]
-            xp[arg][idx] += eps
-            xm[arg][idx] -= eps
-            g_fd[idx] = (f(*xp) - f(*xm)) / (2 * eps)
+        for j in range(12):
+            sides = []
+            for sign in (1, -1):
+                x = [a.copy() for a in (q, qd, qdd)]
+                x[arg][:, j] += sign * eps
+                sides.append(np.asarray(per_state(stance_dynamics_jit(biped, *x, "left"))))
+            g_fd[:, j] = (sides[0] - sides[1]) / (2 * eps)
         np.testing.assert_allclose(grads[arg], g_fd, rtol=1e-6, atol=1e-6 * np.abs(g_fd).max())
 
 
 def test_any_batch_shape_and_float32(biped):
-    q, qd, qdd = random_states(biped, 6, seed=7)
+    """Other batch shapes and float32, op by op (each would be another program to compile),
+    against the compiled (N, 12) float64 program."""
+    q, qd, qdd = random_states(biped, N, seed=7)
     q64 = stance_dynamics_jit(biped, q, qd, qdd, "left")
-    shaped = stance_dynamics_jit(
-        biped, q.reshape(2, 3, 12), qd.reshape(2, 3, 12), qdd.reshape(2, 3, 12), "left"
-    )
-    assert shaped.tau.shape == (2, 3, 12) and shaped.qpos.shape == (2, 3, 19)
-    np.testing.assert_allclose(shaped.tau.reshape(6, 12), q64.tau, atol=1e-12)
-    f32 = stance_dynamics_jit(biped, *(jnp.asarray(a, jnp.float32) for a in (q, qd, qdd)), "left")
+    with jax.disable_jit():
+        shaped = stance_dynamics(biped, *(a.reshape(4, 5, 12) for a in (q, qd, qdd)), "left")
+        f32 = stance_dynamics(biped, *(jnp.asarray(a, jnp.float32) for a in (q, qd, qdd)), "left")
+    assert shaped.tau.shape == (4, 5, 12) and shaped.qpos.shape == (4, 5, 19)
+    np.testing.assert_allclose(shaped.tau.reshape(N, 12), q64.tau, atol=1e-12)
     assert f32.tau.dtype == jnp.float32
     np.testing.assert_allclose(f32.tau, q64.tau, rtol=1e-3, atol=1e-2)
 

@@ -3,9 +3,8 @@
 import mujoco
 import numpy as np
 import pytest
-from test_dynamics import c_reference
+from test_dynamics import c_reference, dynamics_op_by_op
 
-from jaxwalk.dynamics import stance_dynamics_jit
 from jaxwalk.robot import RobotError, load_robot
 
 
@@ -145,7 +144,7 @@ def test_a_robot_written_only_as_a_spec_loads_and_matches_mj_inverse(tmp_path, s
     assert robot.mass == pytest.approx(20 + 8 + 2 + 2 * 10.2)
     rng = np.random.default_rng(8)
     q, qd, qdd = rng.uniform(-0.6, 0.6, (3, 5, 12))
-    out = stance_dynamics_jit(robot, q, qd, qdd * 10, stance)
+    out = dynamics_op_by_op(robot, q, qd, qdd * 10, stance)
     m = robot.mj_model
     waist = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "waist")]
     np.testing.assert_allclose(out.qpos[:, waist], 0.1)
