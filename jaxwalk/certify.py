@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxwalk import problem as P
+from jaxwalk import programs
 
 S_MAX = 100.0
 TOL = 1e-3  # feasibility, each group in its own unit
@@ -83,10 +84,15 @@ def _kkt(problem, x, lam_eq, lam_in, tol, stat_tol, comp_tol):
 
 
 @jax.jit
+def _point_program(problem, x, lam_eq, lam_in, tols):
+    return _kkt(problem.astype(x.dtype), x, lam_eq, lam_in, *tols)
+
+
 def _point(problem, x, lam_eq, lam_in, tols):
     """One program per robot and layout, whatever the number of points: a batch is certified
-    point by point, so a point's certificate is the same bits in any batch."""
-    return _kkt(problem.astype(x.dtype), x, lam_eq, lam_in, *tols)
+    point by point, so a point's certificate is the same bits in any batch. A stored program
+    (`programs`): a later process neither traces it (10 s on the paper layout) nor compiles it."""
+    return programs.call("certificate", _point_program, (problem, x, lam_eq, lam_in, tols))
 
 
 def certify(

@@ -573,10 +573,20 @@ def group_samples(problem: Problem, n: int) -> dict:
 def row_samples(problem: Problem, n: int | None = None) -> dict:
     """{group: (rows,) int}: the sample each row of `groups` depends on (via points by default)."""
     n = len(problem.via_t) if n is None else n
-    z = jax.ShapeDtypeStruct((n, 12), jnp.float64)
-    blocks = jax.eval_shape(lambda q: group_blocks(problem, evaluate_states(problem, q, q, q)), z)
     smp = group_samples(problem, n)
-    return {g: np.repeat(smp[g], blocks[g].shape[-1]) for g in blocks}
+    rows = _rows_per_sample(problem.robot, problem.layout)
+    return {g: np.repeat(smp[g], r) for g, r in rows.items()}
+
+
+@functools.cache
+def _rows_per_sample(robot: Robot, layout: Layout) -> dict:
+    """{group: rows per sample}, in `group_blocks` order: shapes, which depend on the robot and
+    the layout only, so the dynamics is traced for them once per process (0.7 s a trace on the
+    paper layout; a sweep asked for them a dozen times per run)."""
+    problem = _unit_problem(robot, layout)
+    z = jax.ShapeDtypeStruct((len(problem.via_t), 12), jnp.float64)
+    blocks = jax.eval_shape(lambda q: group_blocks(problem, evaluate_states(problem, q, q, q)), z)
+    return {g: b.shape[-1] for g, b in blocks.items()}
 
 
 def _trapezoid(t):

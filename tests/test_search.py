@@ -310,14 +310,13 @@ def test_every_gait_of_a_layout_runs_the_programs_compiled_for_another(small_pro
     x0 = small_problem.x_of(jnp.asarray(sol["ctrl"][0]))
     certify.certify(small_problem, x0, sol["lam_eq"][0], sol["lam_in"][0])
     certify.jacobian(small_problem)(x0)
-    jitted = [certify._point]
-    before = [f._cache_size() for f in jitted], dict(programs.counts), set(programs._calls)
+    before = dict(programs.counts), set(programs._calls)
     r = search.global_search(
         prob, n_starts=4, seed=3, strategy="arc", log=lambda s: None, progress=False
     )
-    # the guesses, the solve, the refill and the assessment: SMALL's stored programs, called
-    # again (no new key, nothing traced or loaded); the certificate's jitted programs too
-    assert ([f._cache_size() for f in jitted], programs.counts, set(programs._calls)) == before
+    # the guesses, the solve, the refill, the assessment and the certificate: SMALL's stored
+    # programs, called again (no new key, nothing traced or loaded)
+    assert (programs.counts, set(programs._calls)) == before
     assert r.compile_s < 5.0  # the solve's program was there: only its dispatch
 
     # the same points judged by programs that bake this gait's numbers in
