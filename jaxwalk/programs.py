@@ -42,6 +42,15 @@ _robots: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _lock = threading.RLock()  # one trace per key, also when threads share the process
 
 
+def forget() -> None:
+    """Drop this process's loaded programs (and jax's in-memory caches with them): the memory
+    their executables hold goes back, and a later call loads them again from the disk (a
+    long-running process, such as a test worker, between unrelated jobs)."""
+    with _lock:
+        _calls.clear()
+    jax.clear_caches()
+
+
 def folder() -> Path | None:
     """Where the traced programs are kept: `programs/` in the persistent compilation cache's
     folder (`runtime.setup_jax`); None without a cache (then each process traces its own)."""

@@ -59,6 +59,25 @@ SHARED = {
 }
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _memory_back_after_each_module():
+    """The two workers share the machine's memory: a module's compiled programs are let go when
+    it ends (the next module that needs one loads it from the persistent cache), so that one
+    worker's executables and the other's compile (and a sweep test's child) fit together."""
+    yield
+    import ctypes
+    import gc
+
+    from jaxwalk import programs
+
+    programs.forget()
+    gc.collect()
+    try:  # give the freed heap back to the system (glibc), not only to the allocator
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         item.add_marker(pytest.mark.xdist_group(SHARED.get(item.path.name, item.path.name)))
