@@ -75,9 +75,11 @@ def _plan_at(robot, q, qd, qdd):
     pad = -k % CHUNK
     # padded with the last state: valid joint angles, so the padding evaluates like the rest
     q, qd, qdd = (np.concatenate([a, np.repeat(a[-1:], pad, 0)]) for a in (q, qd, qdd))
-    parts = [_plan_chunk(robot, *(a[i : i + CHUNK] for a in (q, qd, qdd))) for i in
-             range(0, len(q), CHUNK)]  # fmt: skip
-    return tuple(np.concatenate([np.asarray(p[j]) for p in parts])[:k] for j in range(5))
+    chunks = [
+        _plan_chunk(robot, q[i : i + CHUNK], qd[i : i + CHUNK], qdd[i : i + CHUNK])
+        for i in range(0, len(q), CHUNK)
+    ]
+    return tuple(np.concatenate(column)[:k] for column in zip(*chunks))
 
 
 def export_trajectory(case_dir, *, rate: float, steps: int) -> dict[str, np.ndarray]:
