@@ -123,19 +123,18 @@ def test_its_planned_torques_overcome_the_joint_friction_mujoco_simulates(robot)
 
 
 def test_its_committed_optimum_walks_at_a_steady_cost_near_the_plan(robot):
-    """results/berkeley's best step in closed loop (nominal model, its gains from
-    results/bench/berkeley_stabiliser/). Without the footstep correction it walks 12 of 12
-    steps and every step after the first costs about the same (the first starts on the plan's
-    own state); with the correction its lateral sway grows from step to step (measured: it fell
-    in the 11th step), which is why results/berkeley walks without it. With a short ZMP blend
-    at the support change each step executes close to the plan."""
+    """results/berkeley's best step (its copy tests/data/berkeley_optimum.npz) in closed loop
+    (nominal model, its gains from results/bench/berkeley_stabiliser/). Without the footstep
+    correction it walks 12 of 12 steps and every step after the first costs about the same (the
+    first starts on the plan's own state); with the correction its lateral sway grows from step
+    to step (measured: it fell in the 11th step), which is why results/berkeley walks without
+    it. With a short ZMP blend at the support change each step executes close to the plan."""
     from dataclasses import replace
 
     from jaxwalk import io
     from jaxwalk.simulate import Gains, Reference, SimSettings, simulate
 
-    case = Path(__file__).resolve().parents[1] / "results" / "berkeley" / "berkeley"
-    plan = io.read_npz(case / "best.npz")
+    plan = io.read_npz(Path(__file__).resolve().parent / "data" / "berkeley_optimum.npz")
     ref = Reference.from_plan(robot, plan, 0.15, 0.22)
     gains = Gains(servo_kp=300.0, servo_kd=6.0, k_p=2.0, k_c=3.0, footstep_correction=False)
     res = simulate(robot, ref, SimSettings(steps=12, gains=gains))

@@ -11,13 +11,14 @@ from jaxwalk import double_support as ds
 from jaxwalk import io
 from jaxwalk.config import Constraints, Solver
 
-RESULTS = Path(__file__).resolve().parents[1] / "results" / "startstop"
+# copies of results/startstop/paper_{start,stop}/best.npz: the paper gait's start and stop steps
+CASES = Path(__file__).resolve().parent / "data" / "cases"
 
 
 @pytest.fixture(scope="module")
 def shifts(biped):
-    start = io.read_npz(RESULTS / "paper_start" / "best.npz")
-    stop = io.read_npz(RESULTS / "paper_stop" / "best.npz")
+    start = io.read_npz(CASES / "paper_start" / "best.npz")
+    stop = io.read_npz(CASES / "paper_stop" / "best.npz")
     return start, stop, ds.for_walk(biped, start, stop, 1.0)
 
 

@@ -1,4 +1,8 @@
-"""jaxwalk export: the committed paper optimum on a uniform grid, as a controller reads it."""
+"""jaxwalk export: the paper optimum on a uniform grid, as a controller reads it.
+
+The case folders are tests/data/cases: copies of run.json and best.npz of results/paper/paper
+(commit c37e605, start 106, 6.31 J) and results/startstop/paper_start, so that a rerun of the
+committed results cannot change what these tests check."""
 
 from pathlib import Path
 
@@ -9,9 +13,9 @@ from jaxwalk import io
 from jaxwalk.cli import main
 from jaxwalk.export import export_trajectory
 
-RESULTS = Path(__file__).resolve().parents[1] / "results"
-PAPER = RESULTS / "paper" / "paper"
-START = RESULTS / "startstop" / "paper_start"
+CASES = Path(__file__).resolve().parent / "data" / "cases"
+PAPER = CASES / "paper"
+START = CASES / "paper_start"
 
 
 @pytest.fixture(scope="module")

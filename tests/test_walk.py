@@ -1,5 +1,7 @@
-"""jaxwalk walk: stand, start, periodic steps, stop, on the committed paper gait and its start
-and stop steps (results/startstop)."""
+"""jaxwalk walk: stand, start, periodic steps, stop, on the paper gait and its start and stop
+steps: tests/data/cases, copies of run.json and best.npz of results/paper/paper and
+results/startstop/paper_{start,stop}, and of results/startstop/walk/walk.json with its two
+folders pointed at those copies."""
 
 from pathlib import Path
 
@@ -10,13 +12,13 @@ from jaxwalk import io, records
 from jaxwalk.cli import main
 from jaxwalk.config import Solver
 
-RESULTS = Path(__file__).resolve().parents[1] / "results"
+CASES = Path(__file__).resolve().parent / "data" / "cases"
 
 
 @pytest.fixture(scope="module")
 def two_step_walk(tmp_path_factory):
     out = tmp_path_factory.mktemp("walk")
-    argv = ["walk", str(RESULTS / "paper" / "paper"), "--startstop", str(RESULTS / "startstop")]
+    argv = ["walk", str(CASES / "paper"), "--startstop", str(CASES)]
     # no filmstrip: in this process mujoco was imported before MUJOCO_GL=egl could be set, and
     # a second offscreen context after a failed GLFW one can abort the process
     opts = ["--steps", "2", "--trials", "0", "--no-filmstrip", "--out", str(out)]
@@ -52,7 +54,7 @@ def test_a_walk_from_standing_to_standing(two_step_walk):
 
 
 def test_a_walk_needs_its_start_and_stop_steps(tmp_path, capsys):
-    argv = ["walk", str(RESULTS / "paper" / "paper"), "--startstop", str(tmp_path)]
+    argv = ["walk", str(CASES / "paper"), "--startstop", str(tmp_path)]
     assert main(argv + ["--steps", "1", "--trials", "0", "--out", str(tmp_path / "w")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "paper_start: missing run.json" in err[0]
@@ -88,7 +90,7 @@ def test_the_planned_walk_exports_as_one_trajectory(two_step_walk, tmp_path):
 
 
 def test_bad_walk_and_export_options_are_refused_in_one_line(tmp_path, capsys):
-    argv = ["walk", str(RESULTS / "paper" / "paper"), "--startstop", str(RESULTS / "startstop")]
+    argv = ["walk", str(CASES / "paper"), "--startstop", str(CASES)]
     assert main(argv + ["--weight-shift", "-1", "--out", str(tmp_path / "w")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--weight-shift must be >= 0 s" in err[0]
@@ -96,7 +98,7 @@ def test_bad_walk_and_export_options_are_refused_in_one_line(tmp_path, capsys):
     # a walk.json from before case_dir was recorded: named, nothing written
     old = tmp_path / "old_walk"
     old.mkdir()
-    walk = io.read_json(RESULTS / "startstop" / "walk" / "walk.json")
+    walk = io.read_json(CASES / "walk" / "walk.json")
     del walk["case_dir"]
     io.write_json(old / "walk.json", walk)
     assert main(["export", str(old), "--out", str(tmp_path / "e")]) == 2
@@ -105,11 +107,11 @@ def test_bad_walk_and_export_options_are_refused_in_one_line(tmp_path, capsys):
     assert not (tmp_path / "e").exists()
 
 
-def test_the_committed_walk_exports_from_any_folder(tmp_path, monkeypatch):
+def test_a_saved_walk_exports_from_any_folder(tmp_path, monkeypatch):
     """walk.json names its case and start/stop folders as they were given (relative to the
     repository root there); export finds them from the walk folder, wherever it runs."""
     monkeypatch.chdir(tmp_path)
-    walk = RESULTS / "startstop" / "walk"
+    walk = CASES / "walk"
     assert main(["export", str(walk), "--rate", "20", "--out", str(tmp_path / "e")]) == 0
     a = io.read_npz(tmp_path / "e" / "trajectory.npz")
     end = records.read_walk(walk)["phases"][-1]["end_s"]
