@@ -708,133 +708,164 @@ class _ElasticDrive:
 
 def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()) -> SimResult:
     """Walk ``settings.steps`` steps of the plan ``ref`` in closed loop (module docstring)."""
-    rng = np.random.default_rng(settings.seed)
-    g, e = settings.gains, settings.errors
-    m, factors = sim_model(robot, e, rng)
-    dt = settings.timestep
-    m.opt.timestep = dt
-    d = mujoco.MjData(m)
-    legq, legv = robot.leg_qpos, robot.leg_dofs
-    act = _actuator_of_dof(robot, m)  # sim_spec's motors, in leg order
-    lo, hi = robot.torque_limit[:, 0], robot.torque_limit[:, 1]
-    sole_geoms = {side: _geoms_of(m, robot.sole[side].body) for side in ("left", "right")}
-    site = {side: _site_of(m, side) for side in ("left", "right")}
+    return _ClosedLoop(robot, ref, settings).run()
 
-    elastic = e.joint_stiffness > 0
-    armature = m.dof_armature[legv].copy()
-    if elastic:
-        m.dof_armature[legv] = 0.1 * armature  # the rotor sits on the motor side of the spring
-        m.dof_damping[legv] = e.joint_damping
-    else:
-        m.dof_damping[legv] = g.servo_kd  # implicit in implicitfast: stiff gains stay stable
 
-    # Double-support phases before the first step and after the last (a StepSequence's).
-    before, after = getattr(ref, "before", None), getattr(ref, "after", None)
-    n_before = int(round(before.step_time / dt)) if before is not None else 0
-    n_after = int(round(after.step_time / dt)) if after is not None else 0
-    first = before if before is not None else ref
+class _ClosedLoop:
+    """One execution of `simulate`, tick by tick: the simulated robot (`sim_model`, its servos
+    or elastic drives), the phase schedule (double support before, the steps, double support
+    after, settling), the stabiliser's state (commanded COM, CLIK, the footprint it stands
+    on) and what is recorded."""
 
-    # Start on the plan's own initial state.
-    d.qpos[:] = first.qpos[0]
-    d.qvel[:] = first.qvel[0]
-    mujoco.mj_forward(m, d)
-    clik = _Clik(robot, first.qpos[0], site, g.clik)
-    drive = None
-    if elastic:
-        theta = d.qpos[legq].copy() + first.tau[0] / e.joint_stiffness
-        drive = _ElasticDrive(e, g, 0.9 * armature, theta, d.qvel[legv].copy(), lo, hi)
-    z0 = d.xpos[robot.root_body, 2]
-    x0 = d.xpos[robot.root_body, 0]
-    xc = first.com[0].copy()
-    push = np.array([*e.push, 0.0])
+    def __init__(self, robot: Robot, ref: Reference, settings: SimSettings):
+        self.robot, self.ref, self.settings = robot, ref, settings
+        self.rng = np.random.default_rng(settings.seed)
+        g, e = settings.gains, settings.errors
+        m, self.factors = sim_model(robot, e, self.rng)
+        self.dt = dt = settings.timestep
+        m.opt.timestep = dt
+        self.m, self.d = m, mujoco.MjData(m)
+        legv = robot.leg_dofs
+        self.act = _actuator_of_dof(robot, m)  # sim_spec's motors, in leg order
+        self.lo, self.hi = robot.torque_limit[:, 0], robot.torque_limit[:, 1]
+        self.sole_geoms = {s: _geoms_of(m, robot.sole[s].body) for s in ("left", "right")}
+        self.site = {side: _site_of(m, side) for side in ("left", "right")}
 
-    ticks_per_step = int(round(ref.step_time / dt))
-    n_walk = n_before + settings.steps * ticks_per_step  # ticks up to the end of the last step
-    n_ticks = n_walk + n_after + int(round(settings.settle / dt))
-    settle_work = 0.0
-    phase_work = {"before": 0.0, "after": 0.0}
-    rec = {
-        k: []
-        for k in ("time", "qpos", "qvel", "tau", "zmp", "zmp_ref", "com", "com_ref", "com_cmd")
-    }
-    work = np.zeros(settings.steps)
-    motor_work = np.zeros(settings.steps)
-    zmp_err, com_err = [], []
-    placement = []
-    fell_time = None
-    prev_zmp_end = None
-    anchor = ref.offset(0)
-    for n in range(n_ticks):
+        elastic = e.joint_stiffness > 0
+        armature = m.dof_armature[legv].copy()
+        if elastic:
+            m.dof_armature[legv] = 0.1 * armature  # the rotor sits on the motor side of the spring
+            m.dof_damping[legv] = e.joint_damping
+        else:
+            m.dof_damping[legv] = g.servo_kd  # implicit in implicitfast: stiff gains stay stable
+
+        # Double-support phases before the first step and after the last (a StepSequence's).
+        self.before, self.after = getattr(ref, "before", None), getattr(ref, "after", None)
+        self.n_before = int(round(self.before.step_time / dt)) if self.before is not None else 0
+        n_after = int(round(self.after.step_time / dt)) if self.after is not None else 0
+        first = self.before if self.before is not None else ref
+        self.ticks_per_step = int(round(ref.step_time / dt))
+        self.n_walk = self.n_before + settings.steps * self.ticks_per_step  # to the last step's end
+        self.n_after_end = self.n_walk + n_after
+        self.n_ticks = self.n_after_end + int(round(settings.settle / dt))
+
+        # Start on the plan's own initial state.
+        d = self.d
+        d.qpos[:] = first.qpos[0]
+        d.qvel[:] = first.qvel[0]
+        mujoco.mj_forward(m, d)
+        self.clik = _Clik(robot, first.qpos[0], self.site, g.clik)
+        self.drive = None
+        if elastic:
+            theta = d.qpos[robot.leg_qpos].copy() + first.tau[0] / e.joint_stiffness
+            self.drive = _ElasticDrive(
+                e, g, 0.9 * armature, theta, d.qvel[legv].copy(), self.lo, self.hi
+            )
+        self.z0 = d.xpos[robot.root_body, 2]
+        self.x0 = d.xpos[robot.root_body, 0]
+        self.xc = first.com[0].copy()  # the commanded COM (eq. 20)
+        self.push = np.array([*e.push, 0.0])
+        self.anchor = ref.offset(0)  # the stance footprint the controller stands on
+        self.prev_zmp_end = None  # the last step's final ZMP, blended into the next step's
+        self.placement = []
+
+        self.rec = {
+            k: []
+            for k in ("time", "qpos", "qvel", "tau", "zmp", "zmp_ref", "com", "com_ref", "com_cmd")
+        }
+        self.work = np.zeros(settings.steps)
+        self.motor_work = np.zeros(settings.steps)
+        self.phase_work = {"before": 0.0, "after": 0.0, "settle": 0.0}
+        self.zmp_err, self.com_err = [], []
+
+    def run(self) -> SimResult:
+        fell_time = None
+        for n in range(self.n_ticks):
+            self.tick(n)
+            mujoco.mj_step(self.m, self.d)
+            if self.fallen():
+                fell_time = (n + 1) * self.dt
+                break
+        return self.result(n, fell_time)
+
+    def schedule(self, n: int):
+        """(phase, plan, step k, time s in the phase) of tick n."""
+        dt, steps = self.dt, self.settings.steps
+        if n < self.n_before:  # both feet down, on the first step's footprints
+            return "before", self.before, 0, n * dt
+        if n < self.n_walk:
+            k, s = divmod(n - self.n_before, self.ticks_per_step)
+            return "step", self.ref, k, s * dt
+        if n < self.n_after_end:  # both feet down, on the last step's footprints
+            return "after", self.after, steps - 1, (n - self.n_walk) * dt
+        plan = self.after if self.after is not None else self.ref  # settling: held
+        return "settle", plan, steps - 1, plan.step_time
+
+    def land(self, k: int, stance: str) -> None:
+        """Support change into step k: the new step is planned from where the foot really
+        landed; the controller's model and the commanded COM move with it, so nothing jumps."""
+        ref = self.ref
+        expected = self.anchor + ref.offset(k) - ref.offset(k - 1)
+        if self.settings.gains.footstep_correction:  # the swing sole was steered onto it
+            expected = ref.offset(k)
+        landed = np.array([*self.d.site_xpos[self.site[stance]][:2], 0.0])
+        self.placement.append(float(np.linalg.norm(landed[:2] - expected[:2])))
+        delta = landed - expected
+        self.clik.shift(delta[:2])
+        self.xc[:2] += delta[:2]
+        self.prev_zmp_end = ref.at(self.robot, k - 1, ref.step_time, self.anchor)["zmp"] + delta
+        self.anchor = landed
+
+    def tick(self, n: int) -> None:
+        """The controller's tick n: references, eq. 20, CLIK, joint torques, work, record."""
+        robot, ref, g, e = self.robot, self.ref, self.settings.gains, self.settings.errors
+        m, d, dt = self.m, self.d, self.dt
         t = n * dt
-        phase, plan = "step", ref
-        if n < n_before:  # both feet down, on the first step's footprints
-            phase, plan, k, s = "before", before, 0, n * dt
-        elif n < n_walk:
-            k, s = divmod(n - n_before, ticks_per_step)
-            s = s * dt
-        elif n < n_walk + n_after:  # both feet down, on the last step's footprints
-            phase, plan, k, s = "after", after, settings.steps - 1, (n - n_walk) * dt
-        else:  # settling: the last phase's final references, held
-            phase, k = "settle", settings.steps - 1
-            plan = after if after is not None else ref
-            s = plan.step_time
+        phase, plan, k, s = self.schedule(n)
         stance, swing = ("left", "right") if k % 2 == 0 else ("right", "left")
         if phase == "step" and s == 0.0 and k > 0:
-            # Support change: the new step is planned from where the foot really landed; the
-            # controller's model and the commanded COM move with it, so nothing jumps.
-            expected = anchor + ref.offset(k) - ref.offset(k - 1)
-            if g.footstep_correction:  # the swing sole was steered onto its footprint
-                expected = ref.offset(k)
-            landed = np.array([*d.site_xpos[site[stance]][:2], 0.0])
-            placement.append(float(np.linalg.norm(landed[:2] - expected[:2])))
-            prev_zmp_end = ref.at(robot, k - 1, ref.step_time, anchor)["zmp"]
-            delta = landed - expected
-            clik.shift(delta[:2])
-            xc[:2] += delta[:2]
-            prev_zmp_end = prev_zmp_end + delta
-            anchor = landed
-        r = plan.at(robot, k, s, anchor)
+            self.land(k, stance)
+        r = plan.at(robot, k, s, self.anchor)
         if g.footstep_correction:  # after the last step: its final correction, held
             u = s / ref.step_time if phase == "step" else float(phase != "before")
-            _toward_footprint(r, anchor - ref.offset(k), u, ref.step_time)
+            _toward_footprint(r, self.anchor - ref.offset(k), u, ref.step_time)
         p_d = r["zmp"]
-        if phase == "step" and prev_zmp_end is not None and s < g.zmp_blend:
+        if phase == "step" and self.prev_zmp_end is not None and s < g.zmp_blend:
             a = s / g.zmp_blend
-            p_d = (1.0 - a) * prev_zmp_end + a * p_d
-        p = _measured_zmp(m, d, robot, sole_geoms, site, e, rng, airborne=p_d)
+            p_d = (1.0 - a) * self.prev_zmp_end + a * p_d
+        p = _measured_zmp(m, d, robot, self.sole_geoms, self.site, e, self.rng, airborne=p_d)
         com = d.subtree_com[robot.root_body].copy()
 
         # Eq. 20 on the horizontal COM.
-        xc_dot = r["com_vel"].copy()
+        xc, xc_dot = self.xc, r["com_vel"].copy()
         if g.balance:
             xc_dot[:2] += -g.k_p * (p_d[:2] - p[:2]) + g.k_c * (r["com"][:2] - com[:2])
         xc[:2] += dt * xc_dot[:2]
         xc[2] = r["com"][2]
-        q_d, qd_d = clik.step(stance, swing, anchor, r, xc, xc_dot, dt)
+        q_d, qd_d = self.clik.step(stance, swing, self.anchor, r, xc, xc_dot, dt)
 
         # Joint servos with the planned torques as feed-forward.
-        q, qd = d.qpos[legq], d.qvel[legv]
-        if drive is not None:
-            d.ctrl[act], applied, tau_m = drive.step(r["tau"], q_d, qd_d, q, qd, dt)
-            motor_work[k] += positive_work(tau_m[None], drive.theta_dot[None], dt)
+        q, qd = d.qpos[robot.leg_qpos], d.qvel[robot.leg_dofs]
+        if self.drive is not None:
+            d.ctrl[self.act], applied, tau_m = self.drive.step(r["tau"], q_d, qd_d, q, qd, dt)
+            self.motor_work[k] += positive_work(tau_m[None], self.drive.theta_dot[None], dt)
         else:
             want = r["tau"] + g.servo_kp * (q_d - q) + g.servo_kd * (qd_d - qd)
-            want = np.clip(want, lo, hi)
-            d.ctrl[act] = want + g.servo_kd * qd  # joint damping adds -kd * qd
+            want = np.clip(want, self.lo, self.hi)
+            d.ctrl[self.act] = want + g.servo_kd * qd  # joint damping adds -kd * qd
             applied = want
+        w = positive_work(applied[None], qd[None], dt)
         if phase == "step":
-            work[k] += positive_work(applied[None], qd[None], dt)
-        elif phase == "settle":
-            settle_work += positive_work(applied[None], qd[None], dt)
+            self.work[k] += w
         else:
-            phase_work[phase] += positive_work(applied[None], qd[None], dt)
+            self.phase_work[phase] += w
         if e.push[0] or e.push[1]:
             on = e.push_time <= t < e.push_time + e.push_duration
-            d.xfrc_applied[robot.root_body, :3] = push if on else 0.0
+            d.xfrc_applied[robot.root_body, :3] = self.push if on else 0.0
 
-        zmp_err.append(np.linalg.norm(p[:2] - p_d[:2]))
-        com_err.append(np.linalg.norm(com[:2] - r["com"][:2]))
-        if n % settings.record_every == 0:
+        self.zmp_err.append(np.linalg.norm(p[:2] - p_d[:2]))
+        self.com_err.append(np.linalg.norm(com[:2] - r["com"][:2]))
+        if n % self.settings.record_every == 0:
             for key, val in (
                 ("time", t),
                 ("qpos", d.qpos.copy()),
@@ -846,44 +877,53 @@ def simulate(robot: Robot, ref: Reference, settings: SimSettings = SimSettings()
                 ("com_ref", r["com"].copy()),
                 ("com_cmd", xc.copy()),
             ):
-                rec[key].append(val)
+                self.rec[key].append(val)
 
-        mujoco.mj_step(m, d)
-        up = d.xmat[robot.root_body].reshape(3, 3)[2, 2]
-        if (
+    def fallen(self) -> bool:
+        d, root, st = self.d, self.robot.root_body, self.settings
+        up = d.xmat[root].reshape(3, 3)[2, 2]
+        return (
             not np.all(np.isfinite(d.qpos))
-            or d.xpos[robot.root_body, 2] < settings.fall_height * z0
-            or math.acos(min(1.0, max(-1.0, up))) > settings.fall_tilt
-        ):
-            fell_time = (n + 1) * dt
-            break
-    walked = (n + 1) * dt if fell_time is None else fell_time  # s, the phases before included
-    done = min(max(0, int((walked - n_before * dt) / ref.step_time + 1e-9)), settings.steps)
-    done_before = walked >= n_before * dt
-    ended_after = fell_time is None or fell_time >= (n_walk + n_after) * dt
-    arrays = {k: np.asarray(v, float) for k, v in rec.items()}
-    adv = (
-        float((d.xpos[robot.root_body, 0] - x0) / done)
-        if done and np.isfinite(d.xpos[robot.root_body, 0])
-        else None
-    )
-    return SimResult(
-        fell=fell_time is not None,
-        fell_time=fell_time,
-        steps_completed=int(done),
-        cost_per_step=[float(w) for w in work[:done]],
-        motor_cost_per_step=[float(w) for w in motor_work[:done]] if drive is not None else [],
-        arrays=arrays,
-        zmp_rms=float(np.sqrt(np.mean(np.square(zmp_err)))) if zmp_err else float("nan"),
-        zmp_max=float(np.max(zmp_err)) if zmp_err else float("nan"),
-        com_rms=float(np.sqrt(np.mean(np.square(com_err)))) if com_err else float("nan"),
-        advance=adv,
-        placement_error=float(max(placement[:done])) if placement[:done] else None,
-        factors={k: v.tolist() for k, v in factors.items()},
-        settle_cost=settle_work,
-        before_cost=phase_work["before"] if before is not None and done_before else None,
-        after_cost=phase_work["after"] if after is not None and ended_after else None,
-    )
+            or d.xpos[root, 2] < st.fall_height * self.z0
+            or math.acos(min(1.0, max(-1.0, up))) > st.fall_tilt
+        )
+
+    def result(self, n: int, fell_time: float | None) -> SimResult:
+        """The SimResult of a walk that ended after tick n (fell at fell_time, or None)."""
+        d, root, dt, ref = self.d, self.robot.root_body, self.dt, self.ref
+        walked = (n + 1) * dt if fell_time is None else fell_time  # s, the phases before too
+        done = min(
+            max(0, int((walked - self.n_before * dt) / ref.step_time + 1e-9)), self.settings.steps
+        )
+        done_before = walked >= self.n_before * dt
+        ended_after = fell_time is None or fell_time >= self.n_after_end * dt
+        adv = (
+            float((d.xpos[root, 0] - self.x0) / done)
+            if done and np.isfinite(d.xpos[root, 0])
+            else None
+        )
+        zmp_err, com_err, placement = self.zmp_err, self.com_err, self.placement[:done]
+        return SimResult(
+            fell=fell_time is not None,
+            fell_time=fell_time,
+            steps_completed=int(done),
+            cost_per_step=[float(w) for w in self.work[:done]],
+            motor_cost_per_step=(
+                [float(w) for w in self.motor_work[:done]] if self.drive is not None else []
+            ),
+            arrays={k: np.asarray(v, float) for k, v in self.rec.items()},
+            zmp_rms=float(np.sqrt(np.mean(np.square(zmp_err)))) if zmp_err else float("nan"),
+            zmp_max=float(np.max(zmp_err)) if zmp_err else float("nan"),
+            com_rms=float(np.sqrt(np.mean(np.square(com_err)))) if com_err else float("nan"),
+            advance=adv,
+            placement_error=float(max(placement)) if placement else None,
+            factors={k: v.tolist() for k, v in self.factors.items()},
+            settle_cost=self.phase_work["settle"],
+            before_cost=self.phase_work["before"]
+            if self.before is not None and done_before
+            else None,
+            after_cost=self.phase_work["after"] if self.after is not None and ended_after else None,
+        )
 
 
 def _toward_footprint(r: dict, drift: np.ndarray, u: float, step_time: float) -> None:
