@@ -1108,6 +1108,7 @@ def run_sweep(
     the main process decides from its files which cases are still to solve, and it alone
     writes; the others lend their devices' lanes to the pools.
     """
+    t0 = time.perf_counter()
     hosts = Hosts()
     say = print if hosts.main else (lambda *a, **k: None)
     if hosts.main:
@@ -1123,16 +1124,14 @@ def run_sweep(
         if not done:
             problems[case.name] = prepare(case, config_path)
             check_memory(problems[case.name], config_path)
+    record: records.SweepRecord = {
+        "config_path": _rel(config_path) if config_path is not None else None,
+        "study": study,
+        "cases": [c.name for c in cases],
+    }
     if hosts.main:
         io.out_folder(out)
-        records.write_sweep(
-            out,
-            {
-                "config_path": _rel(config_path) if config_path is not None else None,
-                "study": study,
-                "cases": [c.name for c in cases],
-            },
-        )
+        records.write_sweep(out, record)
     pools: dict = {}  # the cases still to solve, by the program that solves them
     for case, done in zip(cases, complete):
         if done:
@@ -1155,6 +1154,7 @@ def run_sweep(
         run_pool(jobs, settings, pool=pool, log=say)
     if not hosts.main:
         return 0
+    records.write_sweep(out, {**record, "wall_s": time.perf_counter() - t0})
     done = [out / c.name for c in cases if records.case_complete(out / c.name)]
     if len(done) > 1:  # the sweep's own table, one row per case (as `jaxwalk report` writes it)
         from jaxwalk.report import sweep_markdown

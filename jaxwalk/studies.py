@@ -101,7 +101,9 @@ def read_sweep(out_dir: PathLike) -> dict[str, Any]:
     """Read and check ``out_dir/sweep.json``.
 
     Returns:
-        ``{"config_path": str | None, "study": str | None, "cases": [str, ...]}``.
+        ``{"config_path": str | None, "study": str | None, "cases": [str, ...], "wall_s":
+        float | None}`` (``wall_s``: the sweep's own wall time, None in a file written before
+        the sweep ended or by an older jaxwalk).
 
     Raises:
         FileNotFoundError: ``out_dir`` or its sweep.json is missing (named).
@@ -125,7 +127,24 @@ def read_sweep(out_dir: PathLike) -> dict[str, Any]:
         raise io.InputError(
             f"{path}: key 'study' must be one of {', '.join(_WRITERS)} or null, got {study!r}"
         )
-    return {"config_path": sweep.get("config_path"), "study": study, "cases": list(cases)}
+    return {
+        "config_path": sweep.get("config_path"),
+        "study": study,
+        "cases": list(cases),
+        "wall_s": _num(sweep.get("wall_s")),
+    }
+
+
+def _wall_sentence(summary: Mapping[str, Any]) -> str:
+    """The sweep's wall time, where sweep.json has it: its cases share pools side by side, so
+    the sum of their own wall times (each from its first start to its last) is not it."""
+    cases = f"{summary['wall_s_total']:.0f} s"
+    if summary.get("sweep_wall_s") is None:
+        return f"The cases' wall times add up to {cases} (the sweep's own is not recorded)."
+    return (
+        f"Sweep wall time {summary['sweep_wall_s']:.0f} s (its cases' own wall times, which"
+        f" overlap in a pool, add up to {cases})."
+    )
 
 
 def _complete_runs(out_dir: Path, cases: Sequence[str]) -> tuple[list[dict], list[str]]:
@@ -336,7 +355,8 @@ def np_study(out_dir: PathLike) -> list[Path]:
       over executions; null where none converged), ``executions`` ({case, n_ctrl, seed,
       n_starts, n_converged, best_cost (J or null), wall_s}), ``lowest_cost`` (J),
       ``normalised_best`` (best_cost / lowest_cost per Np), ``fit`` (see ``fit_exponential``,
-      on every converged execution's best cost / lowest_cost), ``wall_s_total`` (s),
+      on every converged execution's best cost / lowest_cost), ``wall_s_total`` (s, the sum
+      of the executions' own wall times), ``sweep_wall_s`` (s, sweep.json's ``wall_s`` or null),
       ``finding`` (a sentence computed from the above), ``gains``, ``missing`` (the listed
       cases without a complete folder) and ``gait``.
     * ``np_study.png``: each execution's normalised best cost (blue), the fit (red dashed),
@@ -400,6 +420,7 @@ def np_study(out_dir: PathLike) -> list[Path]:
         "normalised_best": [None if best[n] is None else best[n] / lowest for n in n_ctrl],
         "fit": fit,
         "wall_s_total": float(sum(e["wall_s"] or 0.0 for e in executions)),
+        "sweep_wall_s": sweep["wall_s"],
         "finding": finding,
         "gains": gains,
         "n_cases": len(sweep["cases"]),
@@ -555,7 +576,7 @@ def np_study_markdown(summary: Mapping[str, Any]) -> str:
         ],
         "lrrrrr",
     )
-    lines += [f"Total wall time: {summary['wall_s_total']:.0f} s.", ""]
+    lines += [_wall_sentence(summary), ""]
     if summary["missing"]:
         lines += [f"Incomplete cases (not used): {', '.join(summary['missing'])}.", ""]
     lines += ["![np_study](np_study.png)", ""]
@@ -635,7 +656,9 @@ def library(out_dir: PathLike) -> list[Path]:
     * ``library.json``: ``strides`` (m) and ``step_times`` (s), the 2-D (step times x strides)
       arrays ``best_cost`` (J), ``cost_of_transport``, ``status`` ("converged",
       "uncertified": complete with no certified start, "missing": no complete case) and
-      ``case``; the per-point rows with their warm-start counts; ``wall_s_total`` and ``missing``.
+      ``case``; the per-point rows with their warm-start counts; ``wall_s_total`` (s, the sum of
+      the points' own wall times), ``sweep_wall_s`` (s, sweep.json's ``wall_s`` or null) and
+      ``missing``.
     * ``library.png``: heat maps of the best cost and the cost of transport.
     * ``library.md``: a table.
 
@@ -729,6 +752,7 @@ def library(out_dir: PathLike) -> list[Path]:
         "n_warm_started": len(warm_rows),
         "n_best_from_warm": sum(r["best_from"] == "warm" for r in rows),
         "wall_s_total": float(sum(r["wall_s"] or 0.0 for r in rows)),
+        "sweep_wall_s": sweep["wall_s"],
         "missing": missing,
     }
     written.append(io.write_json(out_dir / "library.json", summary))
@@ -874,7 +898,7 @@ def library_markdown(summary: Mapping[str, Any]) -> str:
         f"{summary['n_complete']} of {summary['n_points']} grid points complete,"
         f" {summary['n_converged_points']} with a converged gait; {summary['n_warm_started']}"
         f" warm-started, the best gait came from a warm start at {summary['n_best_from_warm']}."
-        f" Total wall time {summary['wall_s_total']:.0f} s.",
+        f" {_wall_sentence(summary)}",
         "",
     ]
     rows = []

@@ -310,6 +310,22 @@ def test_library(lib_sweep):
     assert "no certified start" in studies.markdown(lib_sweep)
 
 
+def test_a_pooled_sweep_reports_its_own_wall_time_not_the_sum_of_its_cases(lib_sweep):
+    """The cases of a sweep share pools side by side, so their run.json wall_s overlap: the
+    sweep's time is sweep.json's wall_s (written when `jaxwalk sweep` ends); without it the sum
+    is given as a sum."""
+    studies.library(lib_sweep)
+    assert io.read_json(lib_sweep / "library.json")["sweep_wall_s"] is None
+    text = (lib_sweep / "library.md").read_text()
+    assert "wall times add up to 25 s (the sweep's own is not recorded)" in text
+    sweep = io.read_json(lib_sweep / "sweep.json")
+    io.write_json(lib_sweep / "sweep.json", {**sweep, "wall_s": 12.4})
+    studies.library(lib_sweep)
+    assert io.read_json(lib_sweep / "library.json")["sweep_wall_s"] == pytest.approx(12.4)
+    assert "add up to 25 s)" in (lib_sweep / "library.md").read_text()
+    assert "Sweep wall time 12 s" in (lib_sweep / "library.md").read_text()
+
+
 def test_library_without_cold_sibling_writes_no_comparison(lib_sweep):
     studies.library(lib_sweep)
     assert not (lib_sweep / "warm_vs_cold.json").exists()

@@ -112,6 +112,7 @@ def resumed(tmp_path_factory):
     }
     assert CASES[0] in before
     assert len(before) < len(CASES), "the sweep finished before it was killed: nothing to test"
+    assert "wall_s" not in io.read_json(out / "sweep.json")  # written when a sweep ends
 
     rerun = subprocess.run(
         [*sweep_cmd(toml, out), "--pool", "4"], capture_output=True, text=True,
@@ -138,6 +139,9 @@ def test_killed_sweep_resumes(resumed):
     assert_same_case(out / "seed0", out / "again")
     first, again = (io.read_json(out / n / "run.json")["summary"] for n in ("seed0", "again"))
     assert first == again
+    # the rerun's own wall time, which its cases' (overlapping, in one pool) do not add up to
+    walls = [io.read_json(out / n / "run.json")["timing"]["wall_s"] for n in before.keys() ^ CASES]
+    assert 0 < max(walls) <= io.read_json(out / "sweep.json")["wall_s"]
 
 
 def assert_same_case(made, remade):
