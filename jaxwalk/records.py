@@ -138,9 +138,10 @@ class SweepRecord(TypedDict):
     config_path: str | None
     study: str | None  # "np_study", "library" or None
     cases: list[str]  # case folder names, in the file's order
-    # s, the wall time of the `jaxwalk sweep` run that last wrote the file, written when it ends
-    # (absent while it runs and in older files). Its cases share pools side by side, so this,
-    # not the sum of their run.json wall_s, is what the sweep took.
+    # s, the wall time of the last `jaxwalk sweep` run that solved any of its cases, written
+    # when it ends (absent while it runs and in older files; a run that finds every case
+    # complete keeps it). Its cases share pools side by side, so this, not the sum of their
+    # run.json wall_s, is what the sweep took.
     wall_s: NotRequired[Number]
 
 

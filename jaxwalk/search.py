@@ -1129,6 +1129,12 @@ def run_sweep(
         "study": study,
         "cases": [c.name for c in cases],
     }
+    earlier = None  # a complete sweep run again solves nothing: its recorded wall time stays
+    if hosts.main and (out / "sweep.json").is_file():
+        try:
+            earlier = records.read_sweep(out).get("wall_s")
+        except io.InputError:  # unreadable: rewritten below
+            pass
     if hosts.main:
         io.out_folder(out)
         records.write_sweep(out, record)
@@ -1154,7 +1160,9 @@ def run_sweep(
         run_pool(jobs, settings, pool=pool, log=say)
     if not hosts.main:
         return 0
-    records.write_sweep(out, {**record, "wall_s": time.perf_counter() - t0})
+    wall = time.perf_counter() - t0 if pools else earlier
+    if wall is not None:
+        records.write_sweep(out, {**record, "wall_s": wall})
     done = [out / c.name for c in cases if records.case_complete(out / c.name)]
     if len(done) > 1:  # the sweep's own table, one row per case (as `jaxwalk report` writes it)
         from jaxwalk.report import sweep_markdown

@@ -144,6 +144,22 @@ def test_killed_sweep_resumes(resumed):
     assert 0 < max(walls) <= io.read_json(out / "sweep.json")["wall_s"]
 
 
+def test_a_complete_sweep_run_again_solves_nothing_and_keeps_its_wall_time(resumed):
+    out, _, _ = resumed
+    toml = out.parent / "tiny.toml"
+    sweep = io.read_json(out / "sweep.json")
+    runs = {n: (out / n / "run.json").stat().st_mtime_ns for n in CASES}
+    again = subprocess.run(
+        [*sweep_cmd(toml, out), "--pool", "4"], capture_output=True, text=True,
+        env=child_env(), cwd=out.parent, timeout=TIMEOUT,
+    )  # fmt: skip
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert all(f"case {n}: complete in" in again.stdout for n in CASES), again.stdout
+    assert "compiled" not in again.stdout
+    assert io.read_json(out / "sweep.json") == sweep  # the wall time of the run that solved
+    assert {n: (out / n / "run.json").stat().st_mtime_ns for n in CASES} == runs
+
+
 def assert_same_case(made, remade):
     """The saved starts and best step, byte for byte."""
     for name in ("solutions.npz", "best.npz"):
