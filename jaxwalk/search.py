@@ -1130,12 +1130,12 @@ def run_sweep(
         "cases": [c.name for c in cases],
     }
     earlier = None  # a complete sweep run again solves nothing: its recorded wall time stays
-    if hosts.main and (out / "sweep.json").is_file():
-        try:
-            earlier = records.read_sweep(out).get("wall_s")
-        except io.InputError:  # unreadable: rewritten below
-            pass
     if hosts.main:
+        if (out / "sweep.json").is_file():
+            try:
+                earlier = records.read_sweep(out).get("wall_s")
+            except io.InputError:  # unreadable: rewritten here
+                pass
         io.out_folder(out)
         records.write_sweep(out, record)
     pools: dict = {}  # the cases still to solve, by the program that solves them
