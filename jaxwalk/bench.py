@@ -834,3 +834,142 @@ def bench_compile(config: str = "sweeps/compile_bench.toml", runs: int = 2, out=
         io.write_json(out, res)
         print(f"wrote {out}")
     return res
+
+
+def _without_device_count(flags: str) -> str:
+    """$XLA_FLAGS without a CPU device count (a child's count comes from $JAXWALK_HOST_DEVICES)."""
+    return re.sub(r"\s*--xla_force_host_platform_device_count=\S*", "", flags).strip()
+
+
+# what must be the same, start by start, whatever the devices (search.run_pool)
+_SAME = ("cost_J", "certified", "evaluations", "stationarity", "complementarity", "max_violation")
+
+
+def bench_devices(
+    config="sweeps/paper.toml", starts=16, pool=8, counts=(1, 2), repeats=1, out="out/bench"
+) -> dict:
+    """The CPU as one device against one device per core: `jaxwalk bench search` of the first
+    `starts` starts of the sweep's first case in `pool` lanes per device, in a child process per
+    device count in `counts` ($JAXWALK_HOST_DEVICES), the counts taking turns `repeats` times
+    (the machine's speed drifts; medians). Per run the wall, the solve, the compile and load of
+    the programs, the CPU seconds (the child's user and system time); and whether every start
+    ended the same (cost, certificate, evaluations, stationarity, complementarity, violation) at
+    every count, which `search.run_pool` promises. Writes `out/devices.json` and `devices.md`,
+    each run's tables in `out/devices_D_rR/`."""
+    import subprocess
+    import sys
+
+    from jaxwalk import runtime, search
+
+    out = Path(out)
+    env = {**os.environ, "XLA_FLAGS": _without_device_count(os.environ.get("XLA_FLAGS", ""))}
+    runs = []
+    for r in range(repeats):
+        for count in counts:
+            folder = out / f"devices_{count}_r{r + 1}"
+            cmd = [sys.executable, "-m", "jaxwalk.cli", "bench", "search", "--config", config]
+            cmd += ["--starts", str(starts), "--pool", str(pool), "--out", str(folder)]
+            folder.mkdir(parents=True, exist_ok=True)
+            log_path = folder / "log.txt"
+            t = time.perf_counter()
+            with open(log_path, "w") as f:
+                child = subprocess.Popen(
+                    cmd,
+                    stdout=f,
+                    stderr=subprocess.STDOUT,
+                    env={**env, runtime.DEVICES_ENV: str(count)},
+                )
+                _, status, usage = os.wait4(child.pid, 0)
+            wall = time.perf_counter() - t
+            if os.waitstatus_to_exitcode(status) != 0:
+                text = log_path.read_text()
+                raise RuntimeError(f"bench search on {count} devices failed:\n{text[-3000:]}")
+            res = json.loads((folder / "search.json").read_text())
+            cpu = usage.ru_utime + usage.ru_stime
+            runs.append(
+                {
+                    "devices": res["devices"],
+                    "asked": count,
+                    "repeat": r + 1,
+                    "lanes": res["lanes"],
+                    "wall_s": wall,
+                    "solve_s": res["solve_s"],
+                    "compile_s": res["compile_s"],
+                    "cpu_s": cpu,
+                    "cpu_percent_of_wall": 100 * cpu / wall,
+                    "n_converged": res["n_converged"],
+                    "evaluations_used": res["evaluations_used"],
+                    "solve_ms_per_linearisation": 1e3 * res["solve_s"] / res["evaluations_used"],
+                    "starts": [{k: s[k] for k in ("start",) + _SAME} for s in res["starts"]],
+                }
+            )
+            print(
+                f"{count} device(s), run {r + 1}: wall {wall:.0f} s, solve {res['solve_s']:.0f} s, "
+                f"compile {res['compile_s']:.0f} s, CPU {100 * cpu / wall:.0f} % of the wall, "
+                f"{res['n_converged']}/{starts} certified",
+                flush=True,
+            )
+    first = runs[0]["starts"]
+    same = all(s == f for run in runs for s, f in zip(run["starts"], first))
+    per = {}
+    for count in counts:
+        mine = [x for x in runs if x["asked"] == count]
+        per[str(count)] = {
+            k: float(np.median([x[k] for x in mine]))
+            for k in ("wall_s", "solve_s", "compile_s", "cpu_percent_of_wall")
+        }
+    base = per[str(counts[0])]
+    for v in per.values():
+        v["solve_speedup"] = base["solve_s"] / v["solve_s"]
+        v["wall_speedup"] = base["wall_s"] / v["wall_s"]
+    res = {
+        "config": str(config),
+        "starts": starts,
+        "pool": pool,
+        "counts": list(counts),
+        "repeats": repeats,
+        "cores": runtime.usable_cores(),
+        "versions": search._versions(),
+        "every_start_the_same": same,
+        "medians": per,
+        "runs": [{k: v for k, v in x.items() if k != "starts"} for x in runs],
+        "starts_of_first_run": first,
+    }
+    io.write_json(out / "devices.json", res)
+    md = _devices_markdown(res)
+    io.write_text(out / "devices.md", md)
+    print(md)
+    return res
+
+
+def _devices_markdown(res: dict) -> str:
+    same = (
+        "**the same** (cost, certificate, evaluations, stationarity, complementarity, "
+        "violation) in every run."
+        if res["every_start_the_same"]
+        else "**not** the same in every run: see devices.json."
+    )
+    lines = [
+        f"# One CPU device or one per core: the first {res['starts']} starts of "
+        f"`{res['config']}`, {res['pool']} lanes per device",
+        "",
+        f"{res['cores']} cores; each count in its own process, the counts taking turns "
+        f"{res['repeats']} time(s); medians. Every start ended {same}",
+        "",
+        "| devices | wall (s) | solve (s) | compile and load (s) | CPU % of wall | solve speed-up "
+        "|",
+        "| ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for count, v in res["medians"].items():
+        lines.append(
+            f"| {count} | {v['wall_s']:.0f} | {v['solve_s']:.0f} | {v['compile_s']:.1f} | "
+            f"{v['cpu_percent_of_wall']:.0f} | {v['solve_speedup']:.2f}x |"
+        )
+    lines += ["", "| devices | run | wall (s) | solve (s) | compile (s) | certified |",
+              "| ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
+    for x in res["runs"]:
+        lines.append(
+            f"| {x['devices']} | {x['repeat']} | {x['wall_s']:.0f} | {x['solve_s']:.0f} | "
+            f"{x['compile_s']:.1f} | {x['n_converged']}/{res['starts']} |"
+        )
+    return "\n".join(lines) + "\n"

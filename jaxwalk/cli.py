@@ -98,8 +98,19 @@ def _on_off(text: str) -> tuple[bool, ...]:
     return tuple(w == "on" for w in words)
 
 
+def _counts(text: str) -> tuple[int, ...]:
+    try:
+        counts = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        counts = ()
+    if not counts or min(counts) < 1:
+        raise InputError(f"--devices: expected device counts >= 1, comma-separated, got {text!r}")
+    return counts
+
+
 def cmd_bench(args) -> int:
     _positive(args, "starts", "via", "repeats", "jobs")
+    _counts(args.devices)
     if args.config is None:
         args.config = "sweeps/compile_bench.toml" if args.what == "compile" else "sweeps/paper.toml"
     try:
@@ -192,6 +203,19 @@ def cmd_bench(args) -> int:
         from jaxwalk.bench import bench_compile
 
         bench_compile(config=args.config, runs=args.repeats or 2, out=out / "compile.json")
+        return 0
+    if args.what == "devices":
+        from jaxwalk.bench import bench_devices
+
+        counts = _counts(args.devices)
+        bench_devices(
+            config=args.config,
+            starts=args.starts or 16,
+            pool=pools[0],
+            counts=counts,
+            repeats=args.repeats or 1,
+            out=out,
+        )
         return 0
     if args.what == "trip":
         from jaxwalk.bench import bench_trip
@@ -834,7 +858,8 @@ def main(argv=None) -> int:
         type=int,
         default=64,
         help="lanes of the batched solve per device (refilled as starts finish; at least 4 "
-        "wherever there are fewer starts)",
+        "wherever there are fewer starts). On a CPU the devices are one per core ($XLA_FLAGS' "
+        "--xla_force_host_platform_device_count, or $JAXWALK_HOST_DEVICES, sets how many)",
     )
     s.add_argument(
         "--coordinator",
@@ -908,14 +933,15 @@ def main(argv=None) -> int:
     )
     b.add_argument(
         "what",
-        choices=["dynamics", "search", "peers", "stabiliser", "trip", "compile"],
+        choices=["dynamics", "search", "peers", "stabiliser", "trip", "compile", "devices"],
         help="dynamics: batched inverse dynamics against MuJoCo C; search: the paper case's "
         "first starts, per start; peers: the same starts by IPOPT and SLSQP; stabiliser: "
         "closed-loop walks of --case's best step and its baseline over a grid of the ZMP "
         "stabiliser's gains; trip: where one loop trip of the batched solver spends its time "
         "(--starts lanes, default 64); compile: a sweep (--config) run --repeats times on a "
         "compilation cache that starts empty: what tracing and compiling cost its first and "
-        "its later runs",
+        "its later runs; devices: the search (--starts, default 16, --pool lanes per device) "
+        "in a process per CPU device count (--devices), whether every start ends the same",
     )
     b.add_argument("--out", default="out/bench", help="output folder")
     b.add_argument(
@@ -929,13 +955,14 @@ def main(argv=None) -> int:
         "--repeats",
         type=int,
         default=None,
-        help="dynamics, trip: timed repeats (default 5); compile: runs of the sweep (default 2)",
+        help="dynamics, trip: timed repeats (default 5); compile: runs of the sweep (default 2); "
+        "devices: turns of the device counts (default 1)",
     )
     b.add_argument(
         "--config",
         default=None,
-        help="search, peers, trip: sweep file, its first case (default sweeps/paper.toml); "
-        "compile: the sweep run (default sweeps/compile_bench.toml)",
+        help="search, peers, trip, devices: sweep file, its first case (default "
+        "sweeps/paper.toml); compile: the sweep run (default sweeps/compile_bench.toml)",
     )
     b.add_argument(
         "--solvers",
@@ -1002,6 +1029,11 @@ def main(argv=None) -> int:
         "--against",
         default=None,
         help="search: an earlier solutions.npz of the same case and seed, compared start by start",
+    )
+    b.add_argument(
+        "--devices",
+        default="1,2",
+        help="devices: CPU device counts to compare ($JAXWALK_HOST_DEVICES of each run)",
     )
     b.add_argument(
         "--pool",

@@ -5,6 +5,13 @@ least `set_xla_flags`) before jax is imported; this module itself does not impor
 
 XLA's newer CPU fusion emitters take minutes to compile the reverse pass of the unrolled
 Newton-Euler tree and run it ~50 times slower; the classic emitters handle it well.
+
+On a CPU the search runs a device's lanes one after the other, each lane's program mostly on
+one thread, so one device leaves most of a machine's cores idle. `setup_jax` therefore splits
+the CPU into one XLA device per core (`--xla_force_host_platform_device_count`), up to
+MAX_HOST_DEVICES, unless $XLA_FLAGS sets that count already or $JAXWALK_HOST_DEVICES says how
+many (1: one device, as jax's default). A start's result does not depend on the device it runs
+on or on how many there are (`search.run_pool`), so this changes the time, not the numbers.
 """
 
 from __future__ import annotations
@@ -15,6 +22,11 @@ from pathlib import Path
 
 XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
 _FLAG = "xla_cpu_use_fusion_emitters"
+DEVICES_ENV = "JAXWALK_HOST_DEVICES"
+_COUNT_FLAG = "xla_force_host_platform_device_count"
+# every device loads its own copy of the search's executables (seconds each): past this many,
+# a larger machine gains less than it pays
+MAX_HOST_DEVICES = 16
 
 
 def set_xla_flags() -> None:
@@ -24,10 +36,47 @@ def set_xla_flags() -> None:
         os.environ["XLA_FLAGS"] = (flags + " " + XLA_FLAGS).strip()
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity: a container's or taskset's share)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def host_device_count(environ=os.environ) -> int | None:
+    """How many CPU devices jaxwalk asks XLA for: $JAXWALK_HOST_DEVICES, or the usable cores up
+    to MAX_HOST_DEVICES; None where $XLA_FLAGS sets the count itself (the user's is kept)."""
+    if _COUNT_FLAG in environ.get("XLA_FLAGS", ""):
+        return None
+    value = environ.get(DEVICES_ENV, "").strip()
+    if not value:
+        return min(usable_cores(), MAX_HOST_DEVICES)
+    try:
+        count = int(value)
+    except ValueError:
+        count = 0
+    if count < 1:
+        from jaxwalk.io import InputError
+
+        raise InputError(f"${DEVICES_ENV}: expected a whole number of devices >= 1, got {value!r}")
+    return count
+
+
+def set_host_devices() -> None:
+    """Add the CPU device count (`host_device_count`) to $XLA_FLAGS, read when jax starts."""
+    count = host_device_count()
+    if count is not None and count > 1:
+        flags = os.environ.get("XLA_FLAGS", "")
+        os.environ["XLA_FLAGS"] = f"{flags} --{_COUNT_FLAG}={count}".strip()
+
+
 def setup_jax(x64: bool = False) -> None:
-    """XLA flags, float64 switch and the persistent compilation cache ($JAXWALK_CACHE, default
-    ~/.cache/jaxwalk/xla). Call before using jax."""
+    """XLA flags (jaxwalk's, and one CPU device per core: `set_host_devices`), float64 switch
+    and the persistent compilation cache ($JAXWALK_CACHE, default ~/.cache/jaxwalk/xla). Call
+    before using jax."""
     set_xla_flags()
+    set_host_devices()
     import jax
 
     cache = os.environ.get("JAXWALK_CACHE", str(Path.home() / ".cache" / "jaxwalk" / "xla"))

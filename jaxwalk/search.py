@@ -13,6 +13,7 @@ import dataclasses
 import functools
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import NamedTuple
 
@@ -378,7 +379,8 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
     hosts = hosts or Hosts()
     problems = [j.problem for j in jobs]
     total = sum(j.n for j in jobs)
-    devices = jax.local_devices()
+    # no more devices than hold MIN_LANES starts each: every device used loads the programs
+    devices = jax.local_devices()[: max(1, -(-total // (MIN_LANES * hosts.count)))]
     n_dev = len(devices)
     per_device = min(pool, max(MIN_LANES, -(-total // (n_dev * hosts.count))))
     b_local = per_device * n_dev
@@ -454,12 +456,22 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
         return _blocks((lanes_of(problems, job[mine]), x0[mine]), devices)
 
     t1 = time.perf_counter()
-    held = [(lanes, start_all(lanes, x0, settings)) for lanes, x0 in fresh(admit(range(b)))]
-    # A call that runs no step compiles the solve (and fills jit's cache, which .lower().compile()
-    # does not, so that later calls with the same layout and settings reuse the program).
+    first = fresh(admit(range(b)))
     zero = _blocks(np.zeros(b_local, np.int32), devices)
-    jax.block_until_ready([resume_all(*h, z, settings) for h, z in zip(held, zero)])
-    jax.block_until_ready([refill(h, h, z > 0) for h, z in zip(held, zero)])
+
+    def load(k):
+        """Device k's programs: a call that runs no step compiles the solve (and fills jit's
+        cache, which .lower().compile() does not, so that later calls reuse the program)."""
+        lanes, x0 = first[k]
+        h = (lanes, start_all(lanes, x0, settings))
+        jax.block_until_ready(resume_all(*h, zero[k], settings))
+        jax.block_until_ready(refill(h, h, zero[k] > 0))
+        return h
+
+    # each device loads its own copy of the executables, from the persistent cache where it has
+    # them: side by side in threads (XLA's compile and load let go of the GIL)
+    with ThreadPoolExecutor(n_dev) as threads:
+        held = list(threads.map(load, range(n_dev)))
     compile_s = time.perf_counter() - t1
     where = f"{n_dev} device{'s' * (n_dev > 1)}" + (
         f" in each of {hosts.count} processes" if hosts.count > 1 else ""

@@ -3,8 +3,14 @@ line's persistent compilation cache ($JAXWALK_CACHE, default ~/.cache/jaxwalk/xl
 first test on, so that a program compiles once per machine, and once per session on a cold one
 (the sweep that `test_sweep_resume` runs in a child process reuses `test_search`'s programs)."""
 
-from jaxwalk.runtime import setup_jax
+import os
 
+from jaxwalk.runtime import DEVICES_ENV, setup_jax
+
+# One CPU device, in this process and in the sweeps its tests run in child processes (which
+# inherit the environment), whatever the machine's cores: the tests that need two devices ask for
+# them in $XLA_FLAGS, and every other program compiles for one device once.
+os.environ[DEVICES_ENV] = "1"
 # jaxwalk's XLA flags, kept beside any the user set (--xla_cpu_max_isa=AVX2), before jax starts
 setup_jax(x64=True)
 

@@ -306,6 +306,9 @@ def test_sweep_process_options_are_checked_before_anything_runs(capsys, tmp_path
         (["peers", "--solvers", "ipopt-from-jaxwalk"], "jaxwalk_0.npz: missing; --solvers"),
         (["search", "--config", "nothere.toml"], "nothere.toml: no such sweep file"),
         (["search", "--against", "nothere.npz"], "nothere.npz: missing"),
+        (["devices", "--devices", "1,0"], "--devices: expected device counts >= 1"),
+        (["devices", "--devices", "one"], "--devices: expected device counts >= 1"),
+        (["devices", "--config", "nothere.toml"], "nothere.toml: no such sweep file"),
     ],
 )
 def test_bench_options_are_checked_before_anything_runs(capsys, tmp_path, options, message):
