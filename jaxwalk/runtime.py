@@ -9,9 +9,10 @@ Newton-Euler tree and run it ~50 times slower; the classic emitters handle it we
 On a CPU the search runs a device's lanes one after the other, each lane's program mostly on
 one thread, so one device leaves most of a machine's cores idle. `setup_jax` therefore splits
 the CPU into one XLA device per core (`--xla_force_host_platform_device_count`), up to
-MAX_HOST_DEVICES, unless $XLA_FLAGS sets that count already or $JAXWALK_HOST_DEVICES says how
-many (1: one device, as jax's default). A start's result does not depend on the device it runs
-on or on how many there are (`search.run_pool`), so this changes the time, not the numbers.
+MAX_HOST_DEVICES and to what the memory holds (`host_device_count`), unless $XLA_FLAGS sets
+that count already or $JAXWALK_HOST_DEVICES says how many (1: one device, as jax's default).
+A start's result does not depend on the device it runs on or on how many there are
+(`search.run_pool`), so this changes the time, not the numbers.
 """
 
 from __future__ import annotations
@@ -24,9 +25,12 @@ XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
 _FLAG = "xla_cpu_use_fusion_emitters"
 DEVICES_ENV = "JAXWALK_HOST_DEVICES"
 _COUNT_FLAG = "xla_force_host_platform_device_count"
-# every device loads its own copy of the search's executables (seconds each): past this many,
-# a larger machine gains less than it pays
-MAX_HOST_DEVICES = 16
+# Every device loads its own copy of the search's executables, in seconds and in memory: on the
+# paper layout a second device raised a search's peak RSS from 3.7 to 5.6 GB (programs loaded
+# from the cache; a first run compiles on top of that). So the default count is at most
+# MAX_HOST_DEVICES and as many as the available memory holds at DEVICE_GB each beyond BASE_GB.
+MAX_HOST_DEVICES = 8
+BASE_GB, DEVICE_GB = 6.0, 2.5
 
 
 def set_xla_flags() -> None:
@@ -44,14 +48,28 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
+def available_gb() -> float | None:
+    """The host's MemAvailable in GB (Linux), None where it cannot be read."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) / 2**20
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
 def host_device_count(environ=os.environ) -> int | None:
     """How many CPU devices jaxwalk asks XLA for: $JAXWALK_HOST_DEVICES, or the usable cores up
-    to MAX_HOST_DEVICES; None where $XLA_FLAGS sets the count itself (the user's is kept)."""
+    to MAX_HOST_DEVICES and to what the available memory holds (BASE_GB, then DEVICE_GB per
+    device); None where $XLA_FLAGS sets the count itself (the user's is kept)."""
     if _COUNT_FLAG in environ.get("XLA_FLAGS", ""):
         return None
     value = environ.get(DEVICES_ENV, "").strip()
     if not value:
-        return min(usable_cores(), MAX_HOST_DEVICES)
+        gb = available_gb()
+        fit = MAX_HOST_DEVICES if gb is None else 1 + int((gb - BASE_GB) // DEVICE_GB)
+        return max(1, min(usable_cores(), MAX_HOST_DEVICES, fit))
     try:
         count = int(value)
     except ValueError:
