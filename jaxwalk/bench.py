@@ -23,6 +23,7 @@ from jaxwalk import io
 from jaxwalk.dynamics import stance_dynamics
 from jaxwalk.io import InputError
 from jaxwalk.robot import load_robot
+from jaxwalk.runtime import usable_cores
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -74,7 +75,7 @@ def bench_dynamics(
         "states": n,
         "batch": [starts, via],
         "repeats": repeats,
-        "cores": len(os.sched_getaffinity(0)),
+        "cores": usable_cores(),
         "device": str(jax.devices()[0]),
         "cpu": platform.processor() or platform.machine(),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
@@ -769,6 +770,21 @@ _SOLVE_LINE = re.compile(
 _GUESS_LINE = re.compile(r"guesses: .*, ([0-9.]+) s$")
 
 
+def _run_child(cmd: list[str], log_path: Path, env: dict, what: str):
+    """Run cmd with its output in log_path: (wall seconds, its rusage); raises with the log's
+    tail, naming `what`, if it fails."""
+    import subprocess
+
+    t = time.perf_counter()
+    with open(log_path, "w") as f:
+        child = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
+        _, status, usage = os.wait4(child.pid, 0)
+    wall = time.perf_counter() - t
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise RuntimeError(f"{what} failed; its log:\n{log_path.read_text()[-3000:]}")
+    return wall, usage
+
+
 def bench_compile(config: str = "sweeps/compile_bench.toml", runs: int = 2, out=None) -> dict:
     """What compiling costs a sweep: `jaxwalk sweep config` run `runs` times one after the
     other, each in its own process, all on one compilation cache that starts empty (a folder of
@@ -779,7 +795,6 @@ def bench_compile(config: str = "sweeps/compile_bench.toml", runs: int = 2, out=
     guesses' time (their program, then the IK), the stored programs traced and loaded, and the
     process's peak RSS. Writes `out` (JSON)."""
     import shutil
-    import subprocess
     import sys
     import tempfile
 
@@ -795,14 +810,8 @@ def bench_compile(config: str = "sweeps/compile_bench.toml", runs: int = 2, out=
             log_path = scratch / f"run{i}.log"
             cmd = [sys.executable, "-m", "jaxwalk.cli", "sweep", str(config)]
             cmd += ["--out", str(scratch / f"out{i}")]
-            t = time.perf_counter()
-            with open(log_path, "w") as f:
-                child = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
-                _, status, usage = os.wait4(child.pid, 0)
-            wall = time.perf_counter() - t
+            wall, usage = _run_child(cmd, log_path, env, f"run {i} of {config}")
             text = log_path.read_text()
-            if os.waitstatus_to_exitcode(status) != 0:
-                raise RuntimeError(f"run {i} of {config} failed; its log:\n{text[-3000:]}")
             solve = _SOLVE_LINE.search(text)
             guesses = [float(m.group(1)) for m in map(_GUESS_LINE.search, text.splitlines()) if m]
             row = {
@@ -838,7 +847,9 @@ def bench_compile(config: str = "sweeps/compile_bench.toml", runs: int = 2, out=
 
 def _without_device_count(flags: str) -> str:
     """$XLA_FLAGS without a CPU device count (a child's count comes from $JAXWALK_HOST_DEVICES)."""
-    return re.sub(r"\s*--xla_force_host_platform_device_count=\S*", "", flags).strip()
+    from jaxwalk.runtime import _COUNT_FLAG
+
+    return re.sub(rf"\s*--{_COUNT_FLAG}=\S*", "", flags).strip()
 
 
 # what must be the same, start by start, whatever the devices (search.run_pool)
@@ -856,7 +867,6 @@ def bench_devices(
     ended the same (cost, certificate, evaluations, stationarity, complementarity, violation) at
     every count, which `search.run_pool` promises. Writes `out/devices.json` and `devices.md`,
     each run's tables in `out/devices_D_rR/`."""
-    import subprocess
     import sys
 
     from jaxwalk import runtime, search
@@ -870,20 +880,9 @@ def bench_devices(
             cmd = [sys.executable, "-m", "jaxwalk.cli", "bench", "search", "--config", config]
             cmd += ["--starts", str(starts), "--pool", str(pool), "--out", str(folder)]
             folder.mkdir(parents=True, exist_ok=True)
-            log_path = folder / "log.txt"
-            t = time.perf_counter()
-            with open(log_path, "w") as f:
-                child = subprocess.Popen(
-                    cmd,
-                    stdout=f,
-                    stderr=subprocess.STDOUT,
-                    env={**env, runtime.DEVICES_ENV: str(count)},
-                )
-                _, status, usage = os.wait4(child.pid, 0)
-            wall = time.perf_counter() - t
-            if os.waitstatus_to_exitcode(status) != 0:
-                text = log_path.read_text()
-                raise RuntimeError(f"bench search on {count} devices failed:\n{text[-3000:]}")
+            child_env = {**env, runtime.DEVICES_ENV: str(count)}
+            what = f"bench search on {count} devices"
+            wall, usage = _run_child(cmd, folder / "log.txt", child_env, what)
             res = json.loads((folder / "search.json").read_text())
             cpu = usage.ru_utime + usage.ru_stime
             runs.append(
@@ -928,7 +927,7 @@ def bench_devices(
         "pool": pool,
         "counts": list(counts),
         "repeats": repeats,
-        "cores": runtime.usable_cores(),
+        "cores": usable_cores(),
         "versions": search._versions(),
         "every_start_the_same": same,
         "medians": per,

@@ -110,7 +110,7 @@ def _counts(text: str) -> tuple[int, ...]:
 
 def cmd_bench(args) -> int:
     _positive(args, "starts", "via", "repeats", "jobs")
-    _counts(args.devices)
+    counts = _counts(args.devices)
     if args.config is None:
         args.config = "sweeps/compile_bench.toml" if args.what == "compile" else "sweeps/paper.toml"
     try:
@@ -207,7 +207,6 @@ def cmd_bench(args) -> int:
     if args.what == "devices":
         from jaxwalk.bench import bench_devices
 
-        counts = _counts(args.devices)
         bench_devices(
             config=args.config,
             starts=args.starts or 16,

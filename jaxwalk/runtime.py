@@ -48,12 +48,12 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
-def available_gb() -> float | None:
-    """The host's MemAvailable in GB (Linux), None where it cannot be read."""
+def available_memory() -> int | None:
+    """The host's MemAvailable in bytes (Linux), None where it cannot be read."""
     try:
         for line in Path("/proc/meminfo").read_text().splitlines():
             if line.startswith("MemAvailable:"):
-                return int(line.split()[1]) / 2**20
+                return int(line.split()[1]) * 1024
     except (OSError, ValueError, IndexError):
         pass
     return None
@@ -67,8 +67,8 @@ def host_device_count(environ=os.environ) -> int | None:
         return None
     value = environ.get(DEVICES_ENV, "").strip()
     if not value:
-        gb = available_gb()
-        fit = MAX_HOST_DEVICES if gb is None else 1 + int((gb - BASE_GB) // DEVICE_GB)
+        free = available_memory()
+        fit = MAX_HOST_DEVICES if free is None else 1 + int((free / 2**30 - BASE_GB) // DEVICE_GB)
         return max(1, min(usable_cores(), MAX_HOST_DEVICES, fit))
     try:
         count = int(value)

@@ -28,7 +28,7 @@ from jaxwalk import solver as S
 from jaxwalk.certify import Certificate, certify_kkt_point
 from jaxwalk.config import CaseConfig, ConfigError, check_against_robot
 from jaxwalk.robot import load_robot
-from jaxwalk.runtime import Hosts
+from jaxwalk.runtime import Hosts, available_memory, usable_cores
 from jaxwalk.verify import verify_best
 
 
@@ -122,13 +122,7 @@ def _memory_available() -> int | None:
     stats = device.memory_stats() if device.platform != "cpu" else None
     if stats and "bytes_limit" in stats:
         return int(stats["bytes_limit"] - stats.get("bytes_in_use", 0))
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemAvailable:"):
-                return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return None
+    return available_memory()
 
 
 def initial_guesses(problem, key, n, strategy, dtype):
@@ -775,7 +769,7 @@ def _machine() -> dict:
         "cpu": model,
         "arch": platform.machine(),
         "isa": isa,
-        "cores": _cores(),
+        "cores": usable_cores(),
         "backend": jax.default_backend(),
         "devices": [str(d) for d in jax.devices()],  # every process's
         "processes": jax.process_count(),
@@ -1255,12 +1249,12 @@ def bench_search(
         "solve_s": r.solve_s,
         "per_start_s": wall / k,
         "per_converged_s": wall / n if n else None,
-        "cpu_s_per_start": wall * _cores() / k,
+        "cpu_s_per_start": wall * usable_cores() / k,
         "evaluations_median": float(np.median(evals)),
         "evaluations_median_certified": float(np.median(evals[r.converged])) if n else None,
         "evaluations_max": int(evals.max()),
         "device": str(jax.devices()[0]),
-        "cores": _cores(),
+        "cores": usable_cores(),
         "versions": _versions(),
         "against": ref,
         "starts": rows,
@@ -1289,7 +1283,7 @@ def bench_pool(config="sweeps/paper.toml", starts=None, pools=(8, 16, 32, 64), o
     keys += ("evaluations_computed", "evaluations_useful")
     res = {
         "config": runs[0]["config"],
-        "cores": _cores(),
+        "cores": usable_cores(),
         "device": runs[0]["device"],
         "versions": runs[0]["versions"],
         "runs": [{k: r[k] for k in keys} for r in runs],
@@ -1343,12 +1337,6 @@ def _pool_figure(res: dict, path: Path) -> None:
     fig.savefig(tmp, dpi=120)
     plt.close(fig)
     tmp.replace(path)
-
-
-def _cores() -> int:
-    import os
-
-    return len(os.sched_getaffinity(0))
 
 
 def _bench_search_md(res: dict) -> str:

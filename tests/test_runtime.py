@@ -11,18 +11,19 @@ from jaxwalk.io import InputError
 
 def test_the_cpu_is_split_into_a_device_per_core_unless_told_otherwise(monkeypatch):
     count = runtime._COUNT_FLAG
-    monkeypatch.setattr(runtime, "available_gb", lambda: 64.0)
+    monkeypatch.setattr(runtime, "available_memory", lambda: 64 * 2**30)
     monkeypatch.setattr(runtime, "usable_cores", lambda: 6)
     assert runtime.host_device_count({}) == 6
     monkeypatch.setattr(runtime, "usable_cores", lambda: 96)
     assert runtime.host_device_count({}) == runtime.MAX_HOST_DEVICES
     # as many as the memory holds: 6 GB, then 2.5 GB a device
     for gb, devices in ((23.0, 7), (16.0, 5), (8.0, 1), (2.0, 1)):
-        monkeypatch.setattr(runtime, "available_gb", lambda gb=gb: gb)
+        monkeypatch.setattr(runtime, "available_memory", lambda gb=gb: int(gb * 2**30))
         assert runtime.host_device_count({}) == devices
-    monkeypatch.setattr(runtime, "available_gb", lambda: None)  # unknown: the cores decide
+    monkeypatch.setattr(runtime, "available_memory", lambda: None)  # unknown: the cores decide
     assert runtime.host_device_count({}) == runtime.MAX_HOST_DEVICES
-    monkeypatch.setattr(runtime, "available_gb", lambda: 2.0)  # chosen: the memory is the user's
+    # chosen: the memory is the user's business
+    monkeypatch.setattr(runtime, "available_memory", lambda: 2 * 2**30)
     assert runtime.host_device_count({runtime.DEVICES_ENV: "3"}) == 3
     assert runtime.host_device_count({runtime.DEVICES_ENV: " 1 "}) == 1
     # the user's own count in $XLA_FLAGS wins over both
