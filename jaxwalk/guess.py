@@ -110,13 +110,22 @@ def guess_inputs(problem: Problem) -> GuessInputs:
         return GuessInputs(np.asarray(_initial_q(problem, jnp.float64)), box)
 
 
-def random_pelvis(problem: Problem, key, n, tries=POSE_TRIES, inputs: GuessInputs | None = None):
+def start_indices(starts) -> jax.Array:
+    """The start indices (n,) that `starts` names: a count n (starts 0 ... n-1) or the indices.
+    Every random number of start i is drawn from fold_in(key, i), so start i is the same in
+    every search with the same seed, whichever starts are drawn beside it."""
+    if isinstance(starts, (int, np.integer)):
+        return jnp.arange(int(starts))
+    return jnp.asarray(starts)
+
+
+def random_pelvis(problem: Problem, key, starts, tries=POSE_TRIES, inputs=None):
     """Random pelvis poses at t = 0 in a box between the feet: position (n, tries, 3), rpy
-    (n, tries, 3). Start i's poses are drawn from fold_in(key, i) alone, so the first K starts
-    of any search are the starts of a K-start search with the same seed."""
+    (n, tries, 3) for the n starts `starts` (`start_indices`). Start i's poses are drawn from
+    fold_in(key, i) alone."""
     inputs = guess_inputs(problem) if inputs is None else inputs
     lo, hi = jnp.asarray(inputs.box[0, 0]), jnp.asarray(inputs.box[0, 1])
-    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n))
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(start_indices(starts))
     u = jax.vmap(lambda k: jax.random.uniform(k, (tries, 6)))(keys)
     box = lo[None, None] + u * (hi - lo)[None, None]
     return box[..., :3], box[..., 3:]
@@ -221,8 +230,9 @@ def _initial_q(problem: Problem, dtype):
     return jnp.asarray(q, dtype)
 
 
-def start_configurations(problem: Problem, key, n, dtype=jnp.float32, inputs=None):
-    """n start configurations with both soles on their footprints (eq. 6).
+def start_configurations(problem: Problem, key, starts, dtype=jnp.float32, inputs=None):
+    """The configurations of the n starts `starts` (`start_indices`) with both soles on their
+    footprints (eq. 6).
 
     Each start tries POSE_TRIES random pelvis poses of its own (`random_pelvis`) and keeps the
     first whose IK converged inside the joint limits (the closest one if none did).
@@ -231,7 +241,9 @@ def start_configurations(problem: Problem, key, n, dtype=jnp.float32, inputs=Non
     starts whose IK converged.
     """
     inputs = guess_inputs(problem) if inputs is None else inputs
-    pos, rpy = random_pelvis(problem, key, n, inputs=inputs)
+    starts = start_indices(starts)
+    n = starts.shape[0]
+    pos, rpy = random_pelvis(problem, key, starts, inputs=inputs)
     pos, rpy = pos.astype(dtype), rpy.astype(dtype)
     seed = jnp.asarray(inputs.seed_q, dtype)
     swing = jnp.asarray(problem.start, dtype)
@@ -335,16 +347,17 @@ def _rpy_of(rot):
     return jnp.stack([roll, pitch, yaw], -1)
 
 
-def _boundary_configurations(problem: Problem, key, n, b: int, dtype, inputs: GuessInputs):
+def _boundary_configurations(problem: Problem, key, starts, b: int, dtype, inputs: GuessInputs):
     """Start i's configuration at boundary b (0: t = 0, 1: t_f) of a fixed step: the given
     angles, or IK from random pelvis poses of its own (drawn from fold_in(fold_in(key, i), b)),
     the first that solved. Returns q (n, 12) and whether the IK solved (n,)."""
     bnd = jnp.asarray(problem.boundary[b], dtype)
+    n = starts.shape[0]
     if not problem.free_q[b]:
         return jnp.broadcast_to(bnd[0], (n, 12)), jnp.ones((n,), bool)
     target = problem.start if b == 0 else problem.end
     lo, hi = (jnp.asarray(a, dtype) for a in inputs.box[b])
-    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.fold_in(key, i), b))(jnp.arange(n))
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.fold_in(key, i), b))(starts)
     u = jax.vmap(lambda k: jax.random.uniform(k, (POSE_TRIES, 6), dtype))(keys)
     box = lo[None, None] + u * (hi - lo)[None, None]
     seed = jnp.asarray(inputs.seed_q, dtype)
@@ -367,8 +380,9 @@ def _pelvis_pose(problem: Problem, q):
     return sp.stack(pel.pos), _rpy_of(pel.rot)
 
 
-def fixed_guesses(problem: Problem, key, n, strategy: str, dtype, inputs: GuessInputs):
-    """(n, 12, Np) initial control points of a fixed-configuration step, and the IK count.
+def fixed_guesses(problem: Problem, key, starts, strategy: str, dtype, inputs: GuessInputs):
+    """(n, 12, Np) initial control points of a fixed-configuration step for the n starts
+    `starts` (an index array), and the IK count.
 
     The boundary angles are the given ones or random-pose IK (`_boundary_configurations`); the
     interior control points are fitted (least squares, boundaries kept) to configurations along
@@ -377,8 +391,9 @@ def fixed_guesses(problem: Problem, key, n, strategy: str, dtype, inputs: GuessI
     sideways, forward and vertical excursion at mid-step of its own per start (fold_in(key, i)
     then 2), so that starts differ even where both boundaries are given.
     """
-    q0, ok0 = _boundary_configurations(problem, key, n, 0, dtype, inputs)
-    qf, ok1 = _boundary_configurations(problem, key, n, 1, dtype, inputs)
+    n = starts.shape[0]
+    q0, ok0 = _boundary_configurations(problem, key, starts, 0, dtype, inputs)
+    qf, ok1 = _boundary_configurations(problem, key, starts, 1, dtype, inputs)
     s = ARC_S
     bj = jnp.asarray(ARC_BLEND, dtype)[None, :, None]
     if strategy == "line":
@@ -386,7 +401,7 @@ def fixed_guesses(problem: Problem, key, n, strategy: str, dtype, inputs: GuessI
     elif strategy == "arc":
         swing = _swing_arc(problem, dtype)
         (p0, r0), (p1, r1) = _pelvis_pose(problem, q0), _pelvis_pose(problem, qf)
-        keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.fold_in(key, i), 2))(jnp.arange(n))
+        keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.fold_in(key, i), 2))(starts)
         u = jax.vmap(lambda k: jax.random.uniform(k, (3,), dtype, -1.0, 1.0))(keys)
         excursion = u * jnp.asarray([0.03, 0.02, 0.02], dtype)[None]  # m, (n, 3)
         bumpj = jnp.asarray(ARC_BUMP, dtype)[None, :, None]
@@ -438,15 +453,20 @@ def _inner_fit_matrix(problem: Problem, s, inner) -> np.ndarray:
     return np.linalg.pinv(np.stack(cols, 1))
 
 
-def initial_guesses(problem: Problem, key, n, strategy: str, dtype=jnp.float32, inputs=None):
-    """(n, 12, Np) initial control points for `strategy` ("line" or "arc") and the IK count.
+def initial_guesses(problem: Problem, key, starts, strategy: str, dtype=jnp.float32, inputs=None):
+    """(n, 12, Np) initial control points for `strategy` ("line" or "arc") of the n starts
+    `starts` (`start_indices`), and the IK count.
 
     Traceable in the problem's numbers when `inputs` (`guess_inputs` of the same problem) are
-    given; without them the problem must be concrete, and they are computed here."""
+    given; without them the problem must be concrete, and they are computed here. Start i's
+    numbers depend on the others' only through the batch's shape: XLA rounds a batch of 500
+    and one of 16 differently in the last bits, so the search (`search.initial_guesses`)
+    computes its starts one by one."""
     inputs = guess_inputs(problem) if inputs is None else inputs
+    starts = start_indices(starts)
     if not problem.periodic:
-        return fixed_guesses(problem, key, n, strategy, dtype, inputs)
-    q0, pos, rpy, n_ok = start_configurations(problem, key, n, dtype, inputs)
+        return fixed_guesses(problem, key, starts, strategy, dtype, inputs)
+    q0, pos, rpy, n_ok = start_configurations(problem, key, starts, dtype, inputs)
     if strategy == "line":
         return line_guess(problem, q0), n_ok
     if strategy == "arc":

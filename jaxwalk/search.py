@@ -127,14 +127,27 @@ def _memory_available() -> int | None:
 
 def initial_guesses(problem, key, n, strategy, dtype):
     """(n, 12, Np) initial control points and the IK count; the pelvis boxes come from the
-    host (`guess.guess_inputs`), the rest is one program per robot and layout."""
+    host (`guess.guess_inputs`), the rest is one program per robot and layout.
+
+    The program computes one start, and runs once per start: a vmapped batch would round
+    start i's IK by the batch's size (XLA vectorises a batch of 500 otherwise than one of 16),
+    and then the first K starts of a search would be the starts of a K-start search only to
+    their last bits, and end in other minima. One by one, start i's guess is the same bits in
+    every search of the same seed (issue 12). Measured on the paper case, 2-core EPYC: 500
+    starts in 3.4 s after the program's load, against 1.0 s as one batch."""
     args = (problem, guess.guess_inputs(problem), key)
-    return programs.call("initial_guesses", _initial_guesses, args, (n, strategy, dtype))
+    ctrl, ok = [], []
+    for i in range(n):
+        one = args + (np.int32(i),)
+        c, k = programs.call("initial_guess", _initial_guess, one, (strategy, dtype))
+        ctrl.append(c)
+        ok.append(k)
+    return jnp.concatenate(ctrl), jnp.sum(jnp.stack(ok))
 
 
-@functools.partial(jax.jit, static_argnames=("n", "strategy", "dtype"))
-def _initial_guesses(problem, inputs, key, n, strategy, dtype):
-    return guess.initial_guesses(problem, key, n, strategy, jnp.dtype(dtype), inputs)
+@functools.partial(jax.jit, static_argnames=("strategy", "dtype"))
+def _initial_guess(problem, inputs, key, index, strategy, dtype):
+    return guess.initial_guesses(problem, key, index[None], strategy, jnp.dtype(dtype), inputs)
 
 
 # The compiled search takes the Problem as a traced pytree: its gait numbers (stride, width,

@@ -367,14 +367,18 @@ def test_two_cases_share_one_pool_and_each_gets_its_own_files(small_problem, sma
     np.testing.assert_array_equal(pooled["ctrl"], alone.ctrl)
 
 
-def test_start_i_is_the_same_in_any_batch(biped):
-    """Start i's random pelvis poses come from the seed and i alone: the first K starts of a
-    large search are the starts of a K-start search."""
+@pytest.mark.parametrize("strategy", ["line", "arc"])
+def test_start_i_is_the_same_in_any_batch(biped, strategy):
+    """Start i's guess comes from the seed and i alone, bit for bit, in the search's own float32:
+    the first K starts of a large search are the starts of a K-start search (the program runs
+    start by start, so no batch shape rounds them)."""
     prob = search.P.make_problem(biped, SMALL)
     key = search.jax.random.PRNGKey(7)
-    small, _ = search.initial_guesses(prob, key, 3, "line", "float64")
-    large, _ = search.initial_guesses(prob, key, 9, "line", "float64")
-    np.testing.assert_allclose(np.asarray(large[:3]), np.asarray(small), rtol=1e-12, atol=1e-12)
+    small, n_small = search.initial_guesses(prob, key, 3, strategy, "float32")
+    large, n_large = search.initial_guesses(prob, key, 9, strategy, "float32")
+    assert small.dtype == large.dtype == np.float32
+    np.testing.assert_array_equal(np.asarray(large[:3]), np.asarray(small))
+    assert 0 <= int(n_small) <= 3 and int(n_small) <= int(n_large) <= 9
 
 
 def test_unreachable_stride_rejected_before_compiling():
