@@ -856,6 +856,38 @@ def _without_device_count(flags: str) -> str:
 _SAME = ("cost_J", "certified", "evaluations", "stationarity", "complementarity", "max_violation")
 
 
+def _search_child(config, starts, pool, folder: Path, env: dict, extra: list, what: str) -> dict:
+    """`jaxwalk bench search` of the sweep's first `starts` starts in `pool` lanes per device,
+    in a child process (env, further arguments `extra`) writing into folder: its wall, solve,
+    compile and load, CPU seconds and results, start by start; printed in one line."""
+    import sys
+
+    cmd = [sys.executable, "-m", "jaxwalk.cli", "bench", "search", "--config", config]
+    cmd += ["--starts", str(starts), "--pool", str(pool), "--out", str(folder), *extra]
+    folder.mkdir(parents=True, exist_ok=True)
+    wall, usage = _run_child(cmd, folder / "log.txt", env, f"bench search with {what}")
+    res = json.loads((folder / "search.json").read_text())
+    cpu = usage.ru_utime + usage.ru_stime
+    print(
+        f"{what}: wall {wall:.0f} s, solve {res['solve_s']:.0f} s, compile {res['compile_s']:.0f}"
+        f" s, CPU {100 * cpu / wall:.0f} % of the wall, {res['n_converged']}/{starts} certified",
+        flush=True,
+    )
+    return {
+        "devices": res["devices"],
+        "lanes": res["lanes"],
+        "wall_s": wall,
+        "solve_s": res["solve_s"],
+        "compile_s": res["compile_s"],
+        "cpu_s": cpu,
+        "cpu_percent_of_wall": 100 * cpu / wall,
+        "n_converged": res["n_converged"],
+        "evaluations_used": res["evaluations_used"],
+        "solve_ms_per_linearisation": 1e3 * res["solve_s"] / res["evaluations_used"],
+        "starts": [{k: s[k] for k in ("start",) + _SAME} for s in res["starts"]],
+    }
+
+
 def bench_devices(
     config="sweeps/paper.toml", starts=16, pool=8, counts=(1, 2), repeats=1, out="out/bench"
 ) -> dict:
@@ -867,8 +899,6 @@ def bench_devices(
     ended the same (cost, certificate, evaluations, stationarity, complementarity, violation) at
     every count, which `search.run_pool` promises. Writes `out/devices.json` and `devices.md`,
     each run's tables in `out/devices_D_rR/`."""
-    import sys
-
     from jaxwalk import runtime, search
 
     out = Path(out)
@@ -877,37 +907,9 @@ def bench_devices(
     for r in range(repeats):
         for count in counts:
             folder = out / f"devices_{count}_r{r + 1}"
-            cmd = [sys.executable, "-m", "jaxwalk.cli", "bench", "search", "--config", config]
-            cmd += ["--starts", str(starts), "--pool", str(pool), "--out", str(folder)]
-            folder.mkdir(parents=True, exist_ok=True)
             child_env = {**env, runtime.DEVICES_ENV: str(count)}
-            what = f"bench search on {count} devices"
-            wall, usage = _run_child(cmd, folder / "log.txt", child_env, what)
-            res = json.loads((folder / "search.json").read_text())
-            cpu = usage.ru_utime + usage.ru_stime
-            runs.append(
-                {
-                    "devices": res["devices"],
-                    "asked": count,
-                    "repeat": r + 1,
-                    "lanes": res["lanes"],
-                    "wall_s": wall,
-                    "solve_s": res["solve_s"],
-                    "compile_s": res["compile_s"],
-                    "cpu_s": cpu,
-                    "cpu_percent_of_wall": 100 * cpu / wall,
-                    "n_converged": res["n_converged"],
-                    "evaluations_used": res["evaluations_used"],
-                    "solve_ms_per_linearisation": 1e3 * res["solve_s"] / res["evaluations_used"],
-                    "starts": [{k: s[k] for k in ("start",) + _SAME} for s in res["starts"]],
-                }
-            )
-            print(
-                f"{count} device(s), run {r + 1}: wall {wall:.0f} s, solve {res['solve_s']:.0f} s, "
-                f"compile {res['compile_s']:.0f} s, CPU {100 * cpu / wall:.0f} % of the wall, "
-                f"{res['n_converged']}/{starts} certified",
-                flush=True,
-            )
+            run = _search_child(config, starts, pool, folder, child_env, [], f"{count} devices")
+            runs.append({"asked": count, "repeat": r + 1, **run})
     first = runs[0]["starts"]
     same = all(s == f for run in runs for s, f in zip(run["starts"], first))
     per = {}
@@ -964,11 +966,106 @@ def _devices_markdown(res: dict) -> str:
             f"| {count} | {v['wall_s']:.0f} | {v['solve_s']:.0f} | {v['compile_s']:.1f} | "
             f"{v['cpu_percent_of_wall']:.0f} | {v['solve_speedup']:.2f}x |"
         )
-    lines += ["", "| devices | run | wall (s) | solve (s) | compile (s) | certified |",
-              "| ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
+    return "\n".join(lines + _runs_table(res, "devices", lambda x: x["devices"]))
+
+
+def bench_newton(
+    config="sweeps/paper.toml", starts=16, pool=8, tols=(0.0, 1e-3), repeats=2, out="out/bench"
+) -> dict:
+    """All Newton iterations on each step's linearised model against ending them early
+    (`solver.model_step`, the case's ``solver.model_tol``): `jaxwalk bench search` of the
+    first `starts` starts of the sweep's first case in `pool` lanes per device, in a child
+    process per value of `tols`, the values taking turns `repeats` times (the machine's speed
+    drifts; medians). Per value: certified starts, their best and median cost, linearisations,
+    the solve's time and its time per linearisation, and whether its runs repeated each other
+    start by start. Writes `out/newton.json` and `newton.md`, each run's tables in
+    `out/newton_T_rR/`."""
+    from jaxwalk import search
+
+    out = Path(out)
+    runs = []
+    for r in range(repeats):
+        for tol in tols:
+            folder = out / f"newton_{tol:g}_r{r + 1}"
+            extra = ["--model-tol", repr(float(tol))]
+            run = _search_child(config, starts, pool, folder, dict(os.environ), extra,
+                                f"model_tol {tol:g}")  # fmt: skip
+            runs.append({"model_tol": float(tol), "repeat": r + 1, **run})
+    per = {}
+    for tol in tols:
+        mine = [x for x in runs if x["model_tol"] == float(tol)]
+        v = {
+            k: float(np.median([x[k] for x in mine]))
+            for k in ("wall_s", "solve_s", "compile_s", "solve_ms_per_linearisation")
+        }
+        first = mine[0]["starts"]
+        cert = [s_["cost_J"] for s_ in first if s_["certified"]]
+        v.update(
+            n_converged=len(cert),
+            best_certified_J=min(cert) if cert else None,
+            median_certified_J=float(np.median(cert)) if cert else None,
+            evaluations_used=mine[0]["evaluations_used"],
+            runs_repeat_each_other=all(x["starts"] == first for x in mine),
+        )
+        per[f"{tol:g}"] = v
+    base = per[f"{tols[0]:g}"]
+    for v in per.values():
+        v["solve_speedup"] = base["solve_s"] / v["solve_s"]
+        v["per_linearisation_speedup"] = (
+            base["solve_ms_per_linearisation"] / v["solve_ms_per_linearisation"]
+        )
+    res = {
+        "config": str(config),
+        "starts": starts,
+        "pool": pool,
+        "tols": [float(t) for t in tols],
+        "repeats": repeats,
+        "cores": usable_cores(),
+        "versions": search._versions(),
+        "medians": per,
+        "runs": [{k: v for k, v in x.items() if k != "starts"} for x in runs],
+        "starts_by_run": {f"{x['model_tol']:g}_r{x['repeat']}": x["starts"] for x in runs},
+    }
+    io.write_json(out / "newton.json", res)
+    md = _newton_markdown(res)
+    io.write_text(out / "newton.md", md)
+    print(md)
+    return res
+
+
+def _newton_markdown(res: dict) -> str:
+    lines = [
+        f"# Newton iterations on the linearised model: all of them or until the model is "
+        f"minimised, the first {res['starts']} starts of `{res['config']}`",
+        "",
+        f"{res['cores']} cores, {res['pool']} lanes per device; each value in its own process, "
+        f"the values taking turns {res['repeats']} time(s); times are medians, results those "
+        "of the first run (`newton.json` has every start of every run).",
+        "",
+        "| model_tol | certified | best (J) | median (J) | linearisations | solve (s) | "
+        "ms per linearisation | solve speed-up | per linearisation | runs repeat |",
+        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for tol, v in res["medians"].items():
+        best = f"{v['best_certified_J']:.4f}" if v["best_certified_J"] is not None else "-"
+        med = f"{v['median_certified_J']:.4f}" if v["median_certified_J"] is not None else "-"
+        lines.append(
+            f"| {tol} | {v['n_converged']}/{res['starts']} | {best} | {med} | "
+            f"{v['evaluations_used']} | {v['solve_s']:.0f} | "
+            f"{v['solve_ms_per_linearisation']:.2f} | {v['solve_speedup']:.2f}x | "
+            f"{v['per_linearisation_speedup']:.2f}x | "
+            f"{'yes' if v['runs_repeat_each_other'] else 'no'} |"
+        )
+    return "\n".join(lines + _runs_table(res, "model_tol", lambda x: f"{x['model_tol']:g}"))
+
+
+def _runs_table(res: dict, label: str, value) -> list[str]:
+    """The markdown lines of every child run of a bench (`_search_child`), by `label`."""
+    lines = ["", f"| {label} | run | wall (s) | solve (s) | compile (s) | certified |",
+             "| ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
     for x in res["runs"]:
         lines.append(
-            f"| {x['devices']} | {x['repeat']} | {x['wall_s']:.0f} | {x['solve_s']:.0f} | "
+            f"| {value(x)} | {x['repeat']} | {x['wall_s']:.0f} | {x['solve_s']:.0f} | "
             f"{x['compile_s']:.1f} | {x['n_converged']}/{res['starts']} |"
         )
-    return "\n".join(lines) + "\n"
+    return lines + [""]

@@ -8,6 +8,7 @@ Bad input (a file, a key, an option) is an `io.InputError`: one line naming it, 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -108,9 +109,28 @@ def _counts(text: str) -> tuple[int, ...]:
     return counts
 
 
+BENCH_WHAT = ("dynamics", "search", "peers", "stabiliser", "trip", "compile", "devices", "newton")
+
+
+def _model_tols(text: str | None, what: str) -> tuple[float, ...] | None:
+    """--model-tol: one value >= 0 for search, comma-separated values for newton."""
+    if text is None:
+        return (0.0, 1e-3) if what == "newton" else None
+    try:
+        tols = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        tols = ()
+    if not tols or min(tols) < 0 or not all(math.isfinite(t) for t in tols):
+        raise InputError(f"--model-tol: expected values >= 0, comma-separated, got {text!r}")
+    if what != "newton" and len(tols) > 1:
+        raise InputError(f"--model-tol: {what} takes one value, got {text!r}")
+    return tols
+
+
 def cmd_bench(args) -> int:
     _positive(args, "starts", "via", "repeats", "jobs")
     counts = _counts(args.devices)
+    tols = _model_tols(args.model_tol, args.what)
     if args.config is None:
         args.config = "sweeps/compile_bench.toml" if args.what == "compile" else "sweeps/paper.toml"
     try:
@@ -216,6 +236,18 @@ def cmd_bench(args) -> int:
             out=out,
         )
         return 0
+    if args.what == "newton":
+        from jaxwalk.bench import bench_newton
+
+        bench_newton(
+            config=args.config,
+            starts=args.starts or 16,
+            pool=pools[0],
+            tols=tols,
+            repeats=args.repeats or 2,
+            out=out,
+        )
+        return 0
     if args.what == "trip":
         from jaxwalk.bench import bench_trip
 
@@ -237,6 +269,7 @@ def cmd_bench(args) -> int:
         out=out / "search.json",
         against=args.against,
         pool=pools[0],
+        model_tol=tols[0] if tols else None,
     )
     return 0
 
@@ -932,7 +965,7 @@ def main(argv=None) -> int:
     )
     b.add_argument(
         "what",
-        choices=["dynamics", "search", "peers", "stabiliser", "trip", "compile", "devices"],
+        choices=BENCH_WHAT,
         help="dynamics: batched inverse dynamics against MuJoCo C; search: the paper case's "
         "first starts, per start; peers: the same starts by IPOPT and SLSQP; stabiliser: "
         "closed-loop walks of --case's best step and its baseline over a grid of the ZMP "
@@ -940,7 +973,9 @@ def main(argv=None) -> int:
         "(--starts lanes, default 64); compile: a sweep (--config) run --repeats times on a "
         "compilation cache that starts empty: what tracing and compiling cost its first and "
         "its later runs; devices: the search (--starts, default 16, --pool lanes per device) "
-        "in a process per CPU device count (--devices), whether every start ends the same",
+        "in a process per CPU device count (--devices), whether every start ends the same; "
+        "newton: the search (--starts, default 16) in a process per --model-tol value, all "
+        "Newton iterations on each step's model against ending them early",
     )
     b.add_argument("--out", default="out/bench", help="output folder")
     b.add_argument(
@@ -1028,6 +1063,12 @@ def main(argv=None) -> int:
         "--against",
         default=None,
         help="search: an earlier solutions.npz of the same case and seed, compared start by start",
+    )
+    b.add_argument(
+        "--model-tol",
+        default=None,
+        help="search: the solver's model_tol in place of the case's; newton: the values to "
+        "compare, comma-separated (default 0,0.001)",
     )
     b.add_argument(
         "--devices",

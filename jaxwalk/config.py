@@ -153,6 +153,11 @@ class Solver:
             none in the 11-14 J ones, where 10 certified 63 with 43 and 14; it takes about
             50 % more linearisations per start. Runs made before this setting was recorded
             used 10 (`LEGACY_PENALTY_INIT`).
+        model_tol: 0 (default) takes all 5 Newton iterations on every step's linearised model;
+            above 0 they end once the model is minimised to it (`solver.model_step`), which
+            skips most Gram matrices. On the first 16 starts of the paper case, 1e-3 certified
+            the same 16 in the same minima band with 4 % more linearisations and 18 % less
+            time per linearisation (results/bench/newton). Every committed result used 0.
     """
 
     max_evals: int = 1000
@@ -164,6 +169,7 @@ class Solver:
     dtype: str = "float64"
     cost_samples: int = 401
     penalty_init: float = 0.1
+    model_tol: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -433,6 +439,7 @@ _SOLVER_RULES: dict[str, Check] = {
     "dtype": _choice(*DTYPES),
     "cost_samples": _integer(ge=200, note="problem.md: at least 200 samples per step"),
     "penalty_init": _number(gt=0),
+    "model_tol": _number(ge=0),
 }
 
 _CASE_RULES: dict[str, Check] = {

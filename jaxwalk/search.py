@@ -52,6 +52,7 @@ def settings_of(case: CaseConfig) -> S.Settings:
         stat_tol=c.stat_tol,
         comp_tol=c.comp_tol,
         penalty_init=c.penalty_init,
+        model_tol=c.model_tol,
         violation_decrease=0.9,
         curvature_max=1e3,
         inner_pred=1e-6,
@@ -1201,16 +1202,22 @@ def bench_search(
     out="results/bench/search.json",
     against=None,
     pool=POOL,
+    model_tol=None,
 ) -> dict:
     """Time a global search of a sweep's first case (its first `starts` starts) and tabulate every
     start: exact cost, certified or not, evaluations, stationarity. `against`: a solutions.npz of
     an earlier search of the same case and seed (another solver, another budget), whose first
     `starts` starts are the same starts (start i is drawn from the seed and i alone), shown side
-    by side. Writes `out` (JSON) and a markdown table next to it."""
+    by side. `model_tol`: the solver's `model_tol` in place of the case's. Writes `out`
+    (JSON) and a markdown table next to it."""
     from jaxwalk.config import load_sweep
 
     case = load_sweep(config, starts=starts)[0]
     case = dataclasses.replace(case, name="bench")
+    if model_tol is not None:
+        case = dataclasses.replace(
+            case, solver=dataclasses.replace(case.solver, model_tol=float(model_tol))
+        )
     problem = prepare(case, config)
     t = time.perf_counter()
     r = global_search(

@@ -145,7 +145,9 @@ class Settings(NamedTuple):
             (up to penalty_max) when the complementarity-aware violation did not fall below
             violation_decrease times its previous value.
         multiplier_max: multipliers are clipped to this size.
-        model_iters: Newton iterations on the linearised model per step.
+        model_iters: Newton iterations on the linearised model per step (at most).
+        model_tol: with > 0, those iterations end early once the model is minimised to it
+            (`model_step`); 0: always model_iters.
         accept: a step is taken when psi falls by this fraction of the model's prediction.
         damping_init, damping_min, damping_max: the Levenberg-Marquardt damping nu.
         bfgs_init: B starts as bfgs_init * I.
@@ -168,6 +170,7 @@ class Settings(NamedTuple):
     violation_decrease: float = 0.5
     multiplier_max: float = 1e10
     model_iters: int = 5
+    model_tol: float = 0.0
     accept: float = 1e-4
     damping_init: float = 1e-4
     damping_min: float = 1e-10
@@ -315,13 +318,19 @@ def model_value(model: Model, lin, p, b, lam_eq, lam_in, mu):
     return psi + 0.5 * jnp.dot(p, b @ p)
 
 
-def model_step(model: Model, lin, b, lam_eq, lam_in, mu, nu, iters: int):
+def model_step(model: Model, lin, b, lam_eq, lam_in, mu, nu, iters: int, tol: float = 0.0):
     """Minimise the linearised model m(p) + nu |p|^2 / 2 from p = 0 (m is convex).
 
     Semismooth Newton iterations: each solves with the active set and phi'' at the current p,
     then finds the minimum of the model along the direction exactly (the model restricted to a
     line is a convex function of one variable whose pieces are known once the direction's
     linear change is: bisection on its derivative, elementwise arithmetic only).
+
+    `iters` iterations, or with tol > 0 fewer: the iterations end once one took the whole
+    Newton step (t = 1) without changing the active set and its Newton decrement -grad.d was
+    at most tol times the first one's (the model is then minimised to about tol^2 of its
+    first decrement: the rest of m is smooth, and Newton converges quadratically on it).
+    Each iteration forms and factors the 108 x 108 Gram matrix, most of a step's cost.
 
     Returns the step p and the predicted decrease m(0) - m(p) (without the damping term).
     """
@@ -330,7 +339,7 @@ def model_step(model: Model, lin, b, lam_eq, lam_in, mu, nu, iters: int):
     zero = jnp.zeros((n,), b.dtype)
     m0 = model_value(model, lin, zero, b, lam_eq, lam_in, mu)
 
-    def newton(p, _):
+    def newton(p):  # one iteration: the new p, its decrement -grad.d, whether it may be the last
         dp, de, di = model.jvp(lin, p)
         pw, ce, ci = lin.power + dp, lin.c_eq + de, lin.c_in + di
         _, d1, d2 = model.phi(pw)
@@ -360,11 +369,27 @@ def model_step(model: Model, lin, b, lam_eq, lam_in, mu, nu, iters: int):
 
         one = jnp.asarray(1.0, b.dtype)
         (lo, _), _ = jax.lax.scan(bisect, (jnp.zeros_like(one), one), None, length=30)
-        t = jnp.where(slope(one) <= 0, one, lo)
+        full = slope(one) <= 0
+        t = jnp.where(full, one, lo)
         t = jnp.where(jnp.dot(grad, d) < 0, t, 0.0)
-        return p + t * d, None
+        same = jnp.all((lam_in + mu * (ci + xi) > 0) == (d_in > 0))
+        return p + t * d, -jnp.dot(grad, d), full & same
 
-    p, _ = jax.lax.scan(newton, zero, None, length=iters)
+    if tol <= 0:  # every iteration (the default: this code's results were computed so)
+        p = jax.lax.scan(lambda p, _: (newton(p)[0], None), zero, None, length=iters)[0]
+    else:
+
+        def cond(c):
+            return (c[1] < iters) & ~c[3]
+
+        def body(c):
+            p, k, dec0, _ = c
+            p, dec, last = newton(p)
+            dec0 = jnp.where(k == 0, dec, dec0)
+            return p, k + 1, dec0, last & (dec <= tol * dec0)
+
+        start = (zero, jnp.asarray(0), jnp.zeros((), b.dtype), jnp.asarray(False))
+        p = jax.lax.while_loop(cond, body, start)[0]
     pred = m0 - model_value(model, lin, p, b, lam_eq, lam_in, mu)
     return p, pred
 
@@ -481,7 +506,7 @@ def _step(model: Model, s: Settings, c: State) -> State:
     )
     nu = jnp.where(upd, jnp.maximum(nu, s.damping_init), nu)  # a new merit: start afresh
     nu = jnp.clip(nu, s.damping_min, s.damping_max).astype(dtype)
-    p, pred = model_step(model, lin, b, lam_eq, lam_in, mu, nu, s.model_iters)
+    p, pred = model_step(model, lin, b, lam_eq, lam_in, mu, nu, s.model_iters, s.model_tol)
 
     n_outer = c.n_outer + jnp.where(upd, 1, 0)
     failed = c.failed | failed_now | diverged

@@ -309,6 +309,10 @@ def test_sweep_process_options_are_checked_before_anything_runs(capsys, tmp_path
         (["devices", "--devices", "1,0"], "--devices: expected device counts >= 1"),
         (["devices", "--devices", "one"], "--devices: expected device counts >= 1"),
         (["devices", "--config", "nothere.toml"], "nothere.toml: no such sweep file"),
+        (["search", "--model-tol", "-1"], "--model-tol: expected values >= 0"),
+        (["search", "--model-tol", "0,1e-3"], "--model-tol: search takes one value"),
+        (["newton", "--model-tol", "0,x"], "--model-tol: expected values >= 0"),
+        (["newton", "--model-tol", "0,inf"], "--model-tol: expected values >= 0"),
     ],
 )
 def test_bench_options_are_checked_before_anything_runs(capsys, tmp_path, options, message):

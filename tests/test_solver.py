@@ -287,9 +287,10 @@ def _solve_batch(prob: Problem, settings: Settings, dtype=F64) -> Result:
     return jax.jit(jax.vmap(lambda x0: minimize(model, x0, settings)))(x0s)
 
 
+@pytest.mark.parametrize("model_tol", [0.0, 1e-3], ids=["all_newton", "early_newton"])
 @pytest.mark.parametrize("prob", PROBLEMS + DEGENERATE, ids=[p.name for p in PROBLEMS + DEGENERATE])
-def test_known_optimum(prob: Problem):
-    res = _solve_batch(prob, SETTINGS)
+def test_known_optimum(prob: Problem, model_tol):
+    res = _solve_batch(prob, SETTINGS._replace(model_tol=model_tol))
     n_starts = prob.x0s.shape[0]
     assert res.x.shape == prob.x0s.shape
     for i in range(n_starts):
@@ -484,3 +485,46 @@ def test_penalty_grows_until_complementarity_is_met():
     assert bool(res.converged)
     assert float(res.x[0]) == pytest.approx(1.0, abs=1e-5)
     assert float(res.lam_in[0]) == pytest.approx(2.0, abs=1e-4)
+
+
+@pytest.mark.parametrize("prob", PROBLEMS + DEGENERATE, ids=[p.name for p in PROBLEMS + DEGENERATE])
+def test_early_newton_minimises_the_model_as_all_iterations_do(prob: Problem):
+    """model_step ending its Newton iterations early reaches the model's minimum of all of them:
+    the model values agree to 1e-6 of the decrease at the first linearisation of every start."""
+    from jaxwalk.solver import model_step, model_value
+
+    model = _model(prob)
+
+    def both(x0):
+        lin = model.linearize(jnp.asarray(x0, F64))
+        b = 1e-2 * jnp.eye(x0.shape[0], dtype=F64)
+        lam_eq, lam_in = jnp.zeros_like(lin.c_eq), jnp.zeros_like(lin.c_in)
+        mu = jnp.asarray(10.0, F64)
+        args = (model, lin, b, lam_eq, lam_in, mu, jnp.asarray(1e-4, F64), 5)
+        (p_all, pred_all), (p_early, pred_early) = (model_step(*args, tol) for tol in (0.0, 1e-3))
+        m = [model_value(model, lin, p, b, lam_eq, lam_in, mu) for p in (p_all, p_early)]
+        return pred_all, pred_early, m[0], m[1]
+
+    pred_all, pred_early, m_all, m_early = jax.jit(jax.vmap(both))(jnp.asarray(prob.x0s, F64))
+    scale = np.maximum(np.abs(np.asarray(pred_all)), 1e-12)
+    assert np.all(np.asarray(pred_all) >= 0) and np.all(np.asarray(pred_early) >= 0)
+    assert np.all(np.abs(np.asarray(m_early) - np.asarray(m_all)) <= 1e-6 * scale + 1e-12)
+
+
+def test_the_newton_bench_table_shows_each_value_against_the_first():
+    from jaxwalk.bench import _newton_markdown
+
+    v = {"wall_s": 100.0, "solve_s": 80.0, "compile_s": 9.5, "solve_ms_per_linearisation": 12.5,
+         "n_converged": 3, "best_certified_J": 6.4123, "median_certified_J": 6.4505,
+         "evaluations_used": 2000, "runs_repeat_each_other": True}  # fmt: skip
+    res = {"starts": 4, "config": "sweeps/paper.toml", "pool": 4, "cores": 2, "repeats": 2,
+           "medians": {"0": {**v, "solve_speedup": 1.0, "per_linearisation_speedup": 1.0},
+                       "0.001": {**v, "best_certified_J": None, "median_certified_J": None,
+                                 "n_converged": 0, "runs_repeat_each_other": False,
+                                 "solve_speedup": 1.25, "per_linearisation_speedup": 1.2}},
+           "runs": [{"model_tol": 1e-3, "repeat": 2, "wall_s": 90.0, "solve_s": 64.0,
+                     "compile_s": 9.5, "n_converged": 0}]}  # fmt: skip
+    md = _newton_markdown(res)
+    assert "| 0 | 3/4 | 6.4123 | 6.4505 | 2000 | 80 | 12.50 | 1.00x | 1.00x | yes |" in md
+    assert "| 0.001 | 0/4 | - | - | 2000 | 80 | 12.50 | 1.25x | 1.20x | no |" in md
+    assert "| 0.001 | 2 | 90 | 64 | 9.5 | 0/4 |" in md
