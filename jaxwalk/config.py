@@ -155,9 +155,10 @@ class Solver:
             used 10 (`LEGACY_PENALTY_INIT`).
         model_tol: 0 (default) takes all 5 Newton iterations on every step's linearised model;
             above 0 they end once the model is minimised to it (`solver.model_step`), which
-            skips most Gram matrices. On the first 16 starts of the paper case, 1e-3 certified
-            the same 16 in the same minima band with 4 % more linearisations and 18 % less
-            time per linearisation (results/bench/newton). Every committed result used 0.
+            skips most Gram matrices. On the first 32 starts of the paper case, 1e-3 certified
+            all 32 as 0 did, in the same minima (median 6.4505 J both), with 1 % more
+            linearisations at 1.21x the speed per linearisation: the solve 1.19x faster
+            (results/bench/newton). Every committed result used 0.
     """
 
     max_evals: int = 1000
