@@ -153,12 +153,14 @@ class Solver:
             none in the 11-14 J ones, where 10 certified 63 with 43 and 14; it takes about
             50 % more linearisations per start. Runs made before this setting was recorded
             used 10 (`LEGACY_PENALTY_INIT`).
-        model_tol: 0 (default) takes all 5 Newton iterations on every step's linearised model;
-            above 0 they end once the model is minimised to it (`solver.model_step`), which
-            skips most Gram matrices. On the first 32 starts of the paper case, 1e-3 certified
-            all 32 as 0 did, in the same minima (median 6.4505 J both), with 1 % more
-            linearisations at 1.21x the speed per linearisation: the solve 1.19x faster
-            (results/bench/newton). Every committed result used 0.
+        model_tol: the Newton iterations on every step's linearised model end once the model
+            is minimised to it (`solver.model_step`), which skips most of their Gram matrices;
+            0 takes all 5. On the first 32 starts of the paper case, 1e-3 (the default)
+            certified all 32 as 0 did, in the same minima (median 6.4505 J both), with 1 %
+            more linearisations at 1.21x the speed per linearisation: the solve 1.19x faster
+            (results/bench/newton); on the first 16 of `sweeps/gaits.toml`'s short quick
+            step 16 and 16, median 4.2939 J both (results/bench/newton/short_quick). Runs
+            whose run.json has no ``solver.model_tol`` used 0 (`LEGACY_MODEL_TOL`).
     """
 
     max_evals: int = 1000
@@ -170,7 +172,7 @@ class Solver:
     dtype: str = "float64"
     cost_samples: int = 401
     penalty_init: float = 0.1
-    model_tol: float = 0.0
+    model_tol: float = 1e-3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -199,6 +201,10 @@ class BoundaryState:
 LEGACY_PENALTY_INIT = 10.0
 """The first penalty of every run whose run.json has no ``solver.penalty_init`` (before commit
 db174d5 it was fixed at 10): `CaseConfig.from_dict` reads such a record as what it ran."""
+
+LEGACY_MODEL_TOL = 0.0
+"""The `Solver.model_tol` of every run whose run.json has no ``solver.model_tol`` (before
+commit 50f4d1e every step took all its Newton iterations), read back as what it ran."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -269,8 +275,9 @@ class CaseConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], *, source: str = "config") -> CaseConfig:
         """Rebuild a case from ``to_dict()`` output (e.g. run.json's ``config``), checked as a
-        sweep file would be. Missing keys take their defaults, except a ``solver`` table
-        without ``penalty_init``, which is an older run's: `LEGACY_PENALTY_INIT`.
+        sweep file would be. Missing keys take their defaults, except in a ``solver`` table
+        without ``penalty_init`` or ``model_tol``, which is an older run's:
+        `LEGACY_PENALTY_INIT`, `LEGACY_MODEL_TOL`.
 
         Args:
             d: mapping as written by ``to_dict``.
@@ -282,8 +289,9 @@ class CaseConfig:
         d = dict(d)
         if "name" not in d:
             raise ConfigError(f"{source}: missing required key 'name'")
-        if isinstance(d.get("solver"), Mapping) and "penalty_init" not in d["solver"]:
-            d["solver"] = {**d["solver"], "penalty_init": LEGACY_PENALTY_INIT}
+        if isinstance(d.get("solver"), Mapping):
+            legacy = {"penalty_init": LEGACY_PENALTY_INIT, "model_tol": LEGACY_MODEL_TOL}
+            d["solver"] = {**legacy, **d["solver"]}
         name = _check_value(_CASE_RULES, "name", d.pop("name"), source)
         where = f"{source}: case '{name}'"
         return _check_case(_build(name, _parse_table(d, where)), set(d), where)

@@ -147,7 +147,8 @@ class Settings(NamedTuple):
         multiplier_max: multipliers are clipped to this size.
         model_iters: Newton iterations on the linearised model per step (at most).
         model_tol: with > 0, those iterations end early once the model is minimised to it
-            (`model_step`); 0: always model_iters.
+            (`model_step`); 0 (this class's default, the small problems' tests): always
+            model_iters. The walking search's default is `config.Solver.model_tol`.
         accept: a step is taken when psi falls by this fraction of the model's prediction.
         damping_init, damping_min, damping_max: the Levenberg-Marquardt damping nu.
         bfgs_init: B starts as bfgs_init * I.

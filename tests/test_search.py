@@ -458,12 +458,13 @@ def test_the_first_penalty_is_the_case_setting():
 
 
 def test_model_tol_is_the_case_setting_and_off_in_earlier_runs():
-    """0 (every Newton iteration) by default and in a run.json without it, which every run
-    before the setting was."""
-    assert search.settings_of(CaseConfig(name="x")).model_tol == 0.0
-    mine = dataclasses.replace(SMALL, solver=dataclasses.replace(SMALL.solver, model_tol=1e-3))
-    assert search.settings_of(mine).model_tol == 1e-3
+    """1e-3 by default; a run.json without it is an earlier run's, which took every Newton
+    iteration (0)."""
+    assert search.settings_of(CaseConfig(name="x")).model_tol == 1e-3
+    mine = dataclasses.replace(SMALL, solver=dataclasses.replace(SMALL.solver, model_tol=1e-4))
+    assert search.settings_of(mine).model_tol == 1e-4
     d = mine.to_dict()
-    assert CaseConfig.from_dict(d).solver.model_tol == 1e-3
+    assert CaseConfig.from_dict(d).solver.model_tol == 1e-4
     del d["solver"]["model_tol"]
     assert CaseConfig.from_dict(d).solver.model_tol == 0.0
+    assert CaseConfig.from_dict({"name": "x"}).solver.model_tol == 1e-3  # no record: default
