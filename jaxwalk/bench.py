@@ -888,6 +888,19 @@ def _search_child(config, starts, pool, folder: Path, env: dict, extra: list, wh
     }
 
 
+def _medians(runs: list[dict], keys) -> dict:
+    """The median of each of `keys` over the child runs of one variant (the machine drifts)."""
+    return {k: float(np.median([x[k] for x in runs])) for k in keys}
+
+
+def _write_bench(out: Path, stem: str, res: dict, md: str) -> dict:
+    """out/stem.json and out/stem.md of a bench, the table printed too; returns res."""
+    io.write_json(out / f"{stem}.json", res)
+    io.write_text(out / f"{stem}.md", md)
+    print(md)
+    return res
+
+
 def bench_devices(
     config="sweeps/paper.toml", starts=16, pool=8, counts=(1, 2), repeats=1, out="out/bench"
 ) -> dict:
@@ -915,10 +928,7 @@ def bench_devices(
     per = {}
     for count in counts:
         mine = [x for x in runs if x["asked"] == count]
-        per[str(count)] = {
-            k: float(np.median([x[k] for x in mine]))
-            for k in ("wall_s", "solve_s", "compile_s", "cpu_percent_of_wall")
-        }
+        per[str(count)] = _medians(mine, ("wall_s", "solve_s", "compile_s", "cpu_percent_of_wall"))
     base = per[str(counts[0])]
     for v in per.values():
         v["solve_speedup"] = base["solve_s"] / v["solve_s"]
@@ -936,11 +946,7 @@ def bench_devices(
         "runs": [{k: v for k, v in x.items() if k != "starts"} for x in runs],
         "starts_of_first_run": first,
     }
-    io.write_json(out / "devices.json", res)
-    md = _devices_markdown(res)
-    io.write_text(out / "devices.md", md)
-    print(md)
-    return res
+    return _write_bench(out, "devices", res, _devices_markdown(res))
 
 
 def _devices_markdown(res: dict) -> str:
@@ -994,10 +1000,7 @@ def bench_newton(
     per = {}
     for tol in tols:
         mine = [x for x in runs if x["model_tol"] == float(tol)]
-        v = {
-            k: float(np.median([x[k] for x in mine]))
-            for k in ("wall_s", "solve_s", "compile_s", "solve_ms_per_linearisation")
-        }
+        v = _medians(mine, ("wall_s", "solve_s", "compile_s", "solve_ms_per_linearisation"))
         first = mine[0]["starts"]
         cert = [s_["cost_J"] for s_ in first if s_["certified"]]
         v.update(
@@ -1026,11 +1029,7 @@ def bench_newton(
         "runs": [{k: v for k, v in x.items() if k != "starts"} for x in runs],
         "starts_by_run": {f"{x['model_tol']:g}_r{x['repeat']}": x["starts"] for x in runs},
     }
-    io.write_json(out / "newton.json", res)
-    md = _newton_markdown(res)
-    io.write_text(out / "newton.md", md)
-    print(md)
-    return res
+    return _write_bench(out, "newton", res, _newton_markdown(res))
 
 
 def _newton_markdown(res: dict) -> str:
