@@ -161,6 +161,10 @@ class Solver:
             (results/bench/newton); on the first 16 of `sweeps/gaits.toml`'s short quick
             step 16 and 16, median 4.2939 J both (results/bench/newton/short_quick). Runs
             whose run.json has no ``solver.model_tol`` used 0 (`LEGACY_MODEL_TOL`).
+        violation_decrease: at each multiplier update the penalty grows tenfold unless the
+            (complementarity-aware) violation fell below this fraction of its previous value:
+            smaller grows the penalty sooner. Runs whose run.json has no
+            ``solver.violation_decrease`` used 0.9 (`LEGACY_VIOLATION_DECREASE`).
     """
 
     max_evals: int = 1000
@@ -173,6 +177,7 @@ class Solver:
     cost_samples: int = 401
     penalty_init: float = 0.1
     model_tol: float = 1e-3
+    violation_decrease: float = 0.9
 
 
 @dataclasses.dataclass(frozen=True)
@@ -205,6 +210,11 @@ db174d5 it was fixed at 10): `CaseConfig.from_dict` reads such a record as what 
 LEGACY_MODEL_TOL = 0.0
 """The `Solver.model_tol` of every run whose run.json has no ``solver.model_tol`` (before
 commit 50f4d1e every step took all its Newton iterations), read back as what it ran."""
+
+LEGACY_VIOLATION_DECREASE = 0.9
+"""The `Solver.violation_decrease` of every run whose run.json has no
+``solver.violation_decrease`` (it was fixed at 0.9 in `search.settings_of`), read back as what
+it ran."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -276,8 +286,8 @@ class CaseConfig:
     def from_dict(cls, d: Mapping[str, Any], *, source: str = "config") -> CaseConfig:
         """Rebuild a case from ``to_dict()`` output (e.g. run.json's ``config``), checked as a
         sweep file would be. Missing keys take their defaults, except in a ``solver`` table
-        without ``penalty_init`` or ``model_tol``, which is an older run's:
-        `LEGACY_PENALTY_INIT`, `LEGACY_MODEL_TOL`.
+        without ``penalty_init``, ``model_tol`` or ``violation_decrease``, which is an older
+        run's: `LEGACY_PENALTY_INIT`, `LEGACY_MODEL_TOL`, `LEGACY_VIOLATION_DECREASE`.
 
         Args:
             d: mapping as written by ``to_dict``.
@@ -290,7 +300,11 @@ class CaseConfig:
         if "name" not in d:
             raise ConfigError(f"{source}: missing required key 'name'")
         if isinstance(d.get("solver"), Mapping):
-            legacy = {"penalty_init": LEGACY_PENALTY_INIT, "model_tol": LEGACY_MODEL_TOL}
+            legacy = {
+                "penalty_init": LEGACY_PENALTY_INIT,
+                "model_tol": LEGACY_MODEL_TOL,
+                "violation_decrease": LEGACY_VIOLATION_DECREASE,
+            }
             d["solver"] = {**legacy, **d["solver"]}
         name = _check_value(_CASE_RULES, "name", d.pop("name"), source)
         where = f"{source}: case '{name}'"
@@ -323,13 +337,15 @@ def _bounds(v: float, gt: float | None, ge: float | None, lt: float | None, note
         raise _Bad(f"must be < {lt!r}, got {v!r}{tail}")
 
 
-def _number(*, gt: float | None = None, ge: float | None = None, note: str = "") -> Check:
+def _number(
+    *, gt: float | None = None, ge: float | None = None, lt: float | None = None, note: str = ""
+) -> Check:
     def check(v: Any) -> float:
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise _Bad(f"must be a number, got {_show(v)}")
         if not math.isfinite(v):
             raise _Bad(f"must be finite, got {v!r}")
-        _bounds(v, gt, ge, None, note)
+        _bounds(v, gt, ge, lt, note)
         return float(v)
 
     return check
@@ -449,6 +465,7 @@ _SOLVER_RULES: dict[str, Check] = {
     "cost_samples": _integer(ge=200, note="problem.md: at least 200 samples per step"),
     "penalty_init": _number(gt=0),
     "model_tol": _number(ge=0),
+    "violation_decrease": _number(gt=0, lt=1),
 }
 
 _CASE_RULES: dict[str, Check] = {

@@ -53,7 +53,7 @@ def settings_of(case: CaseConfig) -> S.Settings:
         comp_tol=c.comp_tol,
         penalty_init=c.penalty_init,
         model_tol=c.model_tol,
-        violation_decrease=0.9,
+        violation_decrease=c.violation_decrease,
         curvature_max=1e3,
         inner_pred=1e-6,
     )

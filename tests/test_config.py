@@ -181,6 +181,8 @@ def test_config_error_is_a_value_error():
         ("[case.solver]\ntol = 0", "solver.tol", "> 0"),
         ("[case.solver]\npenalty_init = 0", "solver.penalty_init", "> 0"),
         ("[case.solver]\nmodel_tol = -1e-3", "solver.model_tol", ">= 0"),
+        ("[case.solver]\nviolation_decrease = 0", "solver.violation_decrease", "> 0"),
+        ("[case.solver]\nviolation_decrease = 1", "solver.violation_decrease", "< 1"),
     ],
 )
 def test_impossible_value_is_named(tmp_path, line, key, says):

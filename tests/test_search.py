@@ -468,3 +468,16 @@ def test_model_tol_is_the_case_setting_and_off_in_earlier_runs():
     del d["solver"]["model_tol"]
     assert CaseConfig.from_dict(d).solver.model_tol == 0.0
     assert CaseConfig.from_dict({"name": "x"}).solver.model_tol == 1e-3  # no record: default
+
+
+def test_violation_decrease_is_the_case_setting_and_0_9_in_earlier_runs():
+    """The penalty's growth test; a run.json without it is an earlier run's, which ran 0.9."""
+    default = CaseConfig(name="x").solver.violation_decrease
+    assert search.settings_of(CaseConfig(name="x")).violation_decrease == default
+    solver = dataclasses.replace(SMALL.solver, violation_decrease=0.3)
+    mine = dataclasses.replace(SMALL, solver=solver)
+    assert search.settings_of(mine).violation_decrease == 0.3
+    d = mine.to_dict()
+    assert CaseConfig.from_dict(d).solver.violation_decrease == 0.3
+    del d["solver"]["violation_decrease"]
+    assert CaseConfig.from_dict(d).solver.violation_decrease == 0.9
