@@ -163,7 +163,10 @@ class Solver:
             whose run.json has no ``solver.model_tol`` used 0 (`LEGACY_MODEL_TOL`).
         violation_decrease: at each multiplier update the penalty grows tenfold unless the
             (complementarity-aware) violation fell below this fraction of its previous value:
-            smaller grows the penalty sooner. Runs whose run.json has no
+            smaller grows the penalty sooner. 0.5 (ALGENCAN's) took 37 % fewer linearisations
+            on the first 32 paper starts with the same best and median, but on the short quick
+            step sent 12 of 16 starts to its second minimum instead of 5; 0.7 did that too
+            (results/bench/penalty_growth). Runs whose run.json has no
             ``solver.violation_decrease`` used 0.9 (`LEGACY_VIOLATION_DECREASE`).
     """
 

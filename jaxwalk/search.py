@@ -40,9 +40,10 @@ def settings_of(case: CaseConfig) -> S.Settings:
     Measured on the first start of the paper case (trace of 500 linearisations): BFGS pairs
     adding more than 1e3 of curvature are kinks of the rows, not the smooth remainder B models
     (the exact Hessian minus the linearisation's part has eigenvalues within -1e3 .. 5e3), and
-    skipping them lowered the cost after 150 steps from 6.7 to 6.1 J; the penalty grows only
-    when the violation fell by less than 10% (0.5, ALGENCAN's default, drove it to 1e4, where
-    the inner problems are too stiff to solve to 1e-4 in float64)."""
+    skipping them lowered the cost after 150 steps from 6.7 to 6.1 J. The penalty's growth test
+    is the case's ``solver.violation_decrease`` (default 0.9: grow only when the violation fell
+    by less than 10%; ALGENCAN's 0.5 is faster on the paper case and ends more starts of the
+    short quick step in its second minimum, results/bench/penalty_growth)."""
     c = case.solver
     return S.Settings(
         max_evals=c.max_evals,
