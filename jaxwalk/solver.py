@@ -143,7 +143,8 @@ class Settings(NamedTuple):
         penalty_init: first penalty; 0 chooses it from f and the violation at x0 (ALGENCAN).
         penalty_growth, penalty_max, violation_decrease: the penalty grows by penalty_growth
             (up to penalty_max) when the complementarity-aware violation did not fall below
-            violation_decrease times its previous value.
+            violation_decrease times its previous value (0.5 here, ALGENCAN's; the walking
+            search's default is `config.Solver.violation_decrease`, 0.9).
         multiplier_max: multipliers are clipped to this size.
         model_iters: Newton iterations on the linearised model per step (at most).
         model_tol: with > 0, those iterations end early once the model is minimised to it
