@@ -123,12 +123,14 @@ def test_its_planned_torques_overcome_the_joint_friction_mujoco_simulates(robot)
 
 
 def test_its_committed_optimum_walks_at_a_steady_cost_near_the_plan(robot):
-    """results/berkeley's best step (its copy tests/data/berkeley_optimum.npz) in closed loop
-    (nominal model, its gains from results/bench/berkeley_stabiliser/). Without the footstep
-    correction it walks 12 of 12 steps and every step after the first costs about the same (the
-    first starts on the plan's own state); with the correction its lateral sway grows from step
-    to step (measured: it fell in the 11th step), which is why results/berkeley walks without
-    it. With a short ZMP blend at the support change each step executes close to the plan."""
+    """The best step of results/berkeley as run at commit cbba243 (2.99 J, kept as
+    tests/data/berkeley_optimum.npz; the rerun's best, 2.97 J, came from another start) in
+    closed loop (nominal model, its gains from results/bench/berkeley_stabiliser/). Without the
+    footstep correction it walks 12 of 12 steps and every step after the first costs about the
+    same (the first starts on the plan's own state); with the correction its lateral sway grows
+    from step to step (measured: it fell in the 11th step), which is why results/berkeley walks
+    without it. With a short ZMP blend at the support change each step executes close to the
+    plan."""
     from dataclasses import replace
 
     from jaxwalk import io
