@@ -11,7 +11,8 @@ from jaxwalk import double_support as ds
 from jaxwalk import io
 from jaxwalk.config import Constraints, Solver
 
-# copies of results/startstop/paper_{start,stop}/best.npz: the paper gait's start and stop steps
+# copies of results/startstop/paper_{start,stop}/best.npz as at commit 13af3a8: the start and stop
+# steps of the paper gait's start 106 (the committed results have been rerun since)
 CASES = Path(__file__).resolve().parent / "data" / "cases"
 
 

@@ -127,7 +127,7 @@ def test_startstop_writes_the_steps_into_and_out_of_a_periodic_gait(tmp_path):
     from jaxwalk import io
     from jaxwalk.cli import main
 
-    case_dir = Path(__file__).parent / "data" / "cases" / "paper"  # results/paper/paper's best
+    case_dir = Path(__file__).parent / "data" / "cases" / "paper"  # a paper best (start 106)
     out = tmp_path / "startstop.toml"
     assert main(["startstop", str(case_dir), "--out", str(out)]) == 0
     start, stop = load_sweep(out)

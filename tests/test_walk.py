@@ -1,7 +1,8 @@
 """jaxwalk walk: stand, start, periodic steps, stop, on the paper gait and its start and stop
 steps: tests/data/cases, copies of run.json and best.npz of results/paper/paper and
 results/startstop/paper_{start,stop}, and of results/startstop/walk/walk.json with its two
-folders pointed at those copies."""
+folders pointed at those copies, as they were at commit 13af3a8 (the paper run of c37e605, start
+106); the committed results have been rerun since, which these tests do not follow."""
 
 from pathlib import Path
 
