@@ -166,8 +166,12 @@ def certify_kkt_point(
 
     Returns:
       (Certificate (S,) fields, lam_eq (S, m_eq), lam_in (S, m_in)): the multipliers that
-      certified each point (else the solver's own), so that `certify(problem, x, lam_eq,
-      lam_in)` re-checks every certified point directly.
+      certified each point; for a feasible point that none certify, those that came closest
+      (the smallest max(stationarity / stat_tol, complementarity / comp_tol) of the solver's
+      own and the least-squares ones), so that the stationarity and complementarity reported
+      for it are the best any of these multipliers give, not those of the solver's own
+      (for SLSQP, which returns none, that would be the bare cost gradient); else the
+      solver's own. `certify(problem, x, lam_eq, lam_in)` re-checks every point directly.
     """
     x = np.atleast_2d(np.asarray(x, np.float64))
     lam_eq = np.array(np.atleast_2d(lam_eq), np.float64)
@@ -175,15 +179,22 @@ def certify_kkt_point(
     kw = dict(tol=tol, stat_tol=stat_tol, comp_tol=comp_tol)
     cert = certify(problem, x, lam_eq, lam_in, **kw)
     fields = {k: np.array(v) for k, v in cert._asdict().items()}
+
+    def gap(stat, comp):  # how far a feasible point's multipliers are from certifying it
+        return max(float(stat) / stat_tol, float(comp) / comp_tol)
+
     for i in np.flatnonzero(fields["feasible"] & ~fields["certified"]):
         parts = [np.asarray(a) for a in jacobian(problem)(jnp.asarray(x[i]))]
+        closest = gap(fields["stationarity"][i], fields["complementarity"][i])
         for active in ACTIVE_SETS:
             le, li = _least_squares(*parts, active)
             c = certify(problem, x[i], le, li, **kw)
-            if bool(c.certified):
+            if bool(c.certified) or gap(c.stationarity, c.complementarity) < closest:
+                closest = gap(c.stationarity, c.complementarity)
                 for k, v in c._asdict().items():
                     fields[k][i] = v
                 lam_eq[i], lam_in[i] = le, li
+            if bool(c.certified):
                 break
     return Certificate(**fields), lam_eq, lam_in
 

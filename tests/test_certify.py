@@ -65,3 +65,31 @@ def test_batch_equals_one_by_one(paper, old_points):
     for i in range(2):
         one = C.certify(paper, x[i], lam_eq[i], lam_in[i])
         assert float(one.stationarity) == pytest.approx(float(batch.stationarity[i]), rel=1e-12)
+
+
+def test_an_uncertified_point_is_reported_with_its_closest_multipliers(paper, old_points):
+    """A feasible point that no multipliers certify is reported with the multipliers that came
+    closest, not the solver's own: for a solver that gives none (SLSQP), zeros would report the
+    bare cost gradient as its stationarity. The returned multipliers re-check to the numbers."""
+    x = old_points[0]
+    m_in = len(C.least_squares_multipliers(paper, x[0])[1])
+    none_eq, none_in = np.zeros((2, 12)), np.zeros((2, m_in))
+    cert, lam_eq, lam_in = C.certify_kkt_point(paper, x, none_eq, none_in)
+    bare = C.certify(paper, x, none_eq, none_in)
+    for i in range(2):
+        assert bool(cert.feasible[i]) and not bool(cert.certified[i])
+        tried = [C.certify(paper, x[i], *C.least_squares_multipliers(paper, x[i], a))
+                 for a in C.ACTIVE_SETS]  # fmt: skip
+        gaps = [max(float(c.stationarity) / C.STAT_TOL, float(c.complementarity) / C.COMP_TOL)
+                for c in [_entry(bare, i)] + tried]  # fmt: skip
+        reported = max(float(cert.stationarity[i]) / C.STAT_TOL,
+                       float(cert.complementarity[i]) / C.COMP_TOL)  # fmt: skip
+        assert reported == pytest.approx(min(gaps), rel=1e-9)
+        again = C.certify(paper, x[i], lam_eq[i], lam_in[i])
+        assert float(again.stationarity) == pytest.approx(float(cert.stationarity[i]), rel=1e-9)
+    assert np.any(np.asarray(cert.stationarity) < np.asarray(bare.stationarity))
+
+
+def _entry(cert, i):
+    """Entry i of a batched Certificate."""
+    return type(cert)(*(np.asarray(v)[i] for v in cert))
