@@ -441,7 +441,7 @@ def _sim_options(p, what: str) -> None:
         "not on its planned footprint in the world (the landing errors then add up)",
     )
     # The stabiliser's gains (simulate.Gains): its defaults are tuned for biped12; another
-    # robot needs its own (results/bench/stabiliser.md shows how they were chosen).
+    # robot needs its own (results/bench/stabiliser_5ms/stabiliser.md shows how they were chosen).
     from jaxwalk.simulate import Gains
 
     g = Gains()

@@ -66,19 +66,23 @@ class Gains:
         servo_kd: joint velocity gain, N m s/rad.
         k_p: ZMP gain of eq. 20, 1/s.
         k_c: COM gain of eq. 20, 1/s (stable for k_c > k_p > 0 on the linear inverted pendulum).
-            The defaults were chosen by `jaxwalk bench stabiliser` on the paper case
-            (results/bench/stabiliser.md): the paper's optimum and its capture-point baseline
-            walked every step of 11 of 11 walks each (nominal and 10 perturbed) with k_c / k_p
-            = 1.5, and the optimum used the least energy at (1, 1.5); the earlier (2, 6) made
-            its lateral sway grow until it fell in all 11. Another robot needs its own.
+            The defaults were chosen by `jaxwalk bench stabiliser` on the paper case with the
+            5 ms blend (results/bench/stabiliser_5ms): the paper's optimum and its
+            capture-point baseline walked every step of 11 of 11 walks each (nominal and 10
+            perturbed) with (1, 1.5), (1, 2), (2, 3) and (2, 6), and the optimum used the least
+            energy at (2, 3), 7.7 J per step (the Berkeley Humanoid's gains too). With the
+            earlier 30 ms blend (results/bench/stabiliser.md) only k_c / k_p = 1.5 walked all,
+            (1, 1.5) best at 9.0 J, and (2, 6) let the sway grow until it fell. Another robot
+            needs its own.
         clik: closed-loop IK error gain, 1/s.
         zmp_blend: duration of the desired-ZMP interpolation after a support change, s (the
             paper's fast interpolation; 0: an instant switch). For that long the desired ZMP
             lies partly under the foot that is lifting off, and the balancer pushes the COM
             toward it: 30 ms cost the Berkeley Humanoid 0.5-0.6 J on every step after the
             first (measured, nominal: 3.84-3.99 J per step against 3.20-3.32 J at 5 ms, the
-            plan 2.99 J), and biped12's paper optimum 8.64 against 7.48 J at 1 ms. The default
-            stays 30 ms until biped12's committed walks are rerun with a shorter one.
+            plan 2.99 J), and biped12's paper optimum 9.0 against 7.7 J per step over the
+            stabiliser grids' walks (30 ms with (1, 1.5), 5 ms with (2, 3)). 5 ms keeps a
+            smooth hand-over.
         balance: False turns eq. 20 off (x_c = x_d): plain joint tracking with feed-forward.
         footstep_correction: land each swing foot on its planned footprint in the world, not
             at the planned distance from where the stance foot really stands: the offset of
@@ -94,10 +98,10 @@ class Gains:
 
     servo_kp: float = 1500.0
     servo_kd: float = 40.0
-    k_p: float = 1.0
-    k_c: float = 1.5
+    k_p: float = 2.0
+    k_c: float = 3.0
     clik: float = 100.0
-    zmp_blend: float = 0.03
+    zmp_blend: float = 0.005
     balance: bool = True
     footstep_correction: bool = True
 

@@ -214,13 +214,14 @@ def test_the_default_stabiliser_walks_the_paper_optimum(biped):
     """The certified paper optimum (tests/data/paper_optimum.npz, a copy of the 6.31 J step
     that results/paper held at commit b31ed81, start 127; the current run's best, start 106, is in
     the same minimum) walks 8 steps in the nominal model with the default gains; with the earlier
-    (k_p, k_c) = (2, 6) its lateral sway grew until it fell after 6 (bench stabiliser)."""
+    (k_p, k_c) = (2, 6) and the earlier 30 ms ZMP blend its lateral sway grew until it fell after
+    6 (bench stabiliser)."""
     plan = io.read_npz(Path(__file__).resolve().parent / "data" / "paper_optimum.npz")
     ref = Reference.from_plan(biped, plan, STRIDE, WIDTH)
     walked = simulate(biped, ref, SimSettings(steps=8))
     assert not walked.fell and walked.steps_completed == 8
     assert np.median(walked.cost_per_step) < 1.6 * float(plan["cost"])
-    old = simulate(biped, ref, SimSettings(steps=8, gains=Gains(k_p=2.0, k_c=6.0)))
+    old = simulate(biped, ref, SimSettings(steps=8, gains=Gains(k_p=2.0, k_c=6.0, zmp_blend=0.03)))
     assert old.fell and old.steps_completed < 8
 
 
