@@ -138,7 +138,10 @@ def test_its_committed_optimum_walks_at_a_steady_cost_near_the_plan(robot):
 
     plan = io.read_npz(Path(__file__).resolve().parent / "data" / "berkeley_optimum.npz")
     ref = Reference.from_plan(robot, plan, 0.15, 0.22)
-    gains = Gains(servo_kp=300.0, servo_kd=6.0, k_p=2.0, k_c=3.0, footstep_correction=False)
+    # the 30 ms ZMP blend these measurements were made with (the default until 1eb8e8e)
+    gains = Gains(
+        servo_kp=300.0, servo_kd=6.0, k_p=2.0, k_c=3.0, footstep_correction=False, zmp_blend=0.03
+    )
     res = simulate(robot, ref, SimSettings(steps=12, gains=gains))
     assert not res.fell and res.steps_completed == 12
     later = np.asarray(res.cost_per_step[1:])

@@ -245,8 +245,9 @@ def test_the_command_line_picks_offscreen_gl_before_mujoco_is_imported():
 
 def test_footstep_correction_lands_the_feet_on_their_planned_footprints(biped, reference):
     """With the default model errors each landing misses by a few mm; planned from where the
-    stance foot really stands the misses add up (about 4 cm after 6 steps here). Steered onto
-    the planned footprints (the default), both soles end within 2 cm of theirs."""
+    stance foot really stands the misses add up (about 4 cm after 6 steps here, measured with
+    the earlier 30 ms ZMP blend). Steered onto the planned footprints (the default), both soles
+    end within 2 cm of theirs."""
     m = control_model(biped)
     d = mujoco.MjData(m)
     steps = 6
