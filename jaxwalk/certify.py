@@ -189,8 +189,9 @@ def certify_kkt_point(
         for active in ACTIVE_SETS:
             le, li = _least_squares(*parts, active)
             c = certify(problem, x[i], le, li, **kw)
-            if bool(c.certified) or gap(c.stationarity, c.complementarity) < closest:
-                closest = gap(c.stationarity, c.complementarity)
+            g = gap(c.stationarity, c.complementarity)  # <= 1 where certified, > 1 where not
+            if g < closest:
+                closest = g
                 for k, v in c._asdict().items():
                     fields[k][i] = v
                 lam_eq[i], lam_in[i] = le, li
