@@ -186,18 +186,32 @@ POLISH = "ipopt-from-jaxwalk"
 minimum that IPOPT accepts stops it at once; a point that is not one, IPOPT lowers."""
 
 
+WARM = "jaxwalk-from-"
+"""jaxwalk-from-<peer>: jaxwalk's batched solver warm-started at the peer's final point of each
+start, with the multipliers that come closest to certifying it (`certify.certify_kkt_point`:
+the peer's own or least squares) and the first penalty WARM_PENALTY: does jaxwalk keep the
+peer's minimum, and certify it?"""
+
+WARM_PENALTY = 1e3
+"""The first penalty of a warm start at another solver's point: about where jaxwalk's own
+penalty stands when it certifies a paper-case start."""
+
+
 def check_polish_inputs(folder: Path, starts: int, solvers) -> None:
-    """Refuse ipopt-from-jaxwalk where jaxwalk's points of the starts are neither in `folder`
-    nor solved before it in the same run (InputError naming the first missing file)."""
+    """Refuse ipopt-from-jaxwalk (jaxwalk-from-<peer>) where jaxwalk's (the peer's) points of
+    the starts are neither in `folder` nor solved before it in the same run (InputError naming
+    the first missing file)."""
     solvers = list(solvers)
-    if POLISH not in solvers or "jaxwalk" in solvers[: solvers.index(POLISH)]:
-        return
-    missing = [i for i in range(starts) if not (Path(folder) / f"jaxwalk_{i}.npz").is_file()]
-    if missing:
-        raise InputError(
-            f"{Path(folder) / f'jaxwalk_{missing[0]}.npz'}: missing; --solvers {POLISH} starts "
-            "from jaxwalk's final points (put jaxwalk before it in --solvers)"
-        )
+    for k, s in enumerate(solvers):
+        source = "jaxwalk" if s == POLISH else s[len(WARM) :] if s.startswith(WARM) else None
+        if source is None or source in solvers[:k]:
+            continue
+        missing = [i for i in range(starts) if not (Path(folder) / f"{source}_{i}.npz").is_file()]
+        if missing:
+            raise InputError(
+                f"{Path(folder) / f'{source}_{missing[0]}.npz'}: missing; --solvers {s} starts "
+                f"from {source}'s final points (put {source} before it in --solvers)"
+            )
 
 
 def _solve_peer(
@@ -300,15 +314,40 @@ def run_peer(
             f.result()
 
 
-def _jaxwalk_starts(problem, x0, folder: Path) -> None:
+def _warm_points(problem, folder: Path, solver: str, starts: int):
+    """The peer's final points of the starts (S, n) and the closest multipliers there."""
+    from jaxwalk import certify as C
+
+    peer = solver[len(WARM) :]
+    xs, eqs, ins = [], [], []
+    for i in range(starts):
+        d = io.read_npz(folder / f"{peer}_{i}.npz")
+        x = np.asarray(d["x"], np.float64)
+        if bool(d["has_multipliers"]):
+            le, li = d["lam_eq"], d["lam_in"]
+        else:
+            le, li = (np.zeros(len(a)) for a in C.jacobian(problem)(jnp.asarray(x))[1:3])
+        xs.append(x), eqs.append(le), ins.append(li)
+    c = problem.case.solver
+    _, lam_eq, lam_in = C.certify_kkt_point(
+        problem, np.stack(xs), np.stack(eqs), np.stack(ins),
+        tol=c.tol, stat_tol=c.stat_tol, comp_tol=c.comp_tol,
+    )  # fmt: skip
+    return np.stack(xs), (lam_eq, lam_in, np.full(starts, WARM_PENALTY))
+
+
+def _jaxwalk_starts(problem, x0, folder: Path, name: str = "jaxwalk", multipliers=None) -> None:
     """jaxwalk's batched solver on the same starts, all at once (its way of running), timed as
-    CPU seconds of this process (every core it used) and wall seconds."""
+    CPU seconds of this process (every core it used) and wall seconds; `multipliers` warm-start
+    it (`search.start_all`), its results filed as `name`."""
     from jaxwalk import search
 
     settings = search.settings_of(problem.case)
     x = jnp.asarray(x0, jnp.float64)
     lanes = search.lanes_of([problem], np.zeros(len(x0), int))
-    state = search.start_all(lanes, x, settings)
+    if multipliers is not None:
+        multipliers = tuple(jnp.asarray(a, jnp.float64) for a in multipliers)
+    state = search.start_all(lanes, x, settings, multipliers)
     until = jnp.full((len(x0),), settings.max_evals, jnp.int32)
     t = time.perf_counter()  # a call that runs no step loads (or traces and compiles) the solve
     jax.block_until_ready(search.resume_all(lanes, state, jnp.zeros_like(until), settings))
@@ -319,7 +358,7 @@ def _jaxwalk_starts(problem, x0, folder: Path) -> None:
     r = search.S.result(state)
     for i in range(len(x0)):
         io.write_npz(
-            folder / f"jaxwalk_{i}.npz",
+            folder / f"{name}_{i}.npz",
             x=np.asarray(r.x[i]),
             lam_eq=np.asarray(r.lam_eq[i]),
             lam_in=np.asarray(r.lam_in[i]),
@@ -330,7 +369,7 @@ def _jaxwalk_starts(problem, x0, folder: Path) -> None:
             max_time=0.0,
         )
     io.write_json(
-        folder / "jaxwalk_batch.json",
+        folder / f"{name}_batch.json",
         {"starts": len(x0), "wall_s": wall, "cpu_s": cpu, "compile_s": compile_s},
     )
 
@@ -364,10 +403,14 @@ def bench_peers(
     folder.mkdir(parents=True, exist_ok=True)
     problem, x0 = peer_starts(config, starts)
     for s in solvers:
-        if s == "jaxwalk":
-            done = all((folder / f"jaxwalk_{i}.npz").is_file() for i in range(starts))
-            if not (done and (folder / "jaxwalk_batch.json").is_file()):
-                _jaxwalk_starts(problem, x0, folder)
+        if s == "jaxwalk" or s.startswith(WARM):
+            done = all((folder / f"{s}_{i}.npz").is_file() for i in range(starts))
+            if not (done and (folder / f"{s}_batch.json").is_file()):
+                if s == "jaxwalk":
+                    _jaxwalk_starts(problem, x0, folder)
+                else:
+                    xs, multipliers = _warm_points(problem, folder, s, starts)
+                    _jaxwalk_starts(problem, xs, folder, s, multipliers)
         else:
             run_peer(
                 problem, x0, s, folder, max_time,
@@ -462,6 +505,12 @@ def _peers_markdown(res: dict) -> str:
     for s in names:
         per = res["solvers"][s]["starts"]
         if s == "jaxwalk" or not per:
+            continue
+        if s.startswith(WARM):
+            lines.append(
+                f"- {s}: jaxwalk warm-started at {s[len(WARM) :]}'s final point of each start, "
+                f"with the closest multipliers there and the first penalty {WARM_PENALTY:g}"
+            )
             continue
         caps = sorted({p["capped_at_s"] for p in per if p["capped_at_s"]})
         ipopt_how = (

@@ -51,7 +51,9 @@ def cmd_check(args) -> int:
     return 0 if worst < 1e-8 else 1
 
 
-BENCH_SOLVERS = ("jaxwalk", "ipopt", "slsqp", "ipopt-from-jaxwalk")
+BENCH_SOLVERS = (
+    "jaxwalk", "ipopt", "slsqp", "ipopt-from-jaxwalk", "jaxwalk-from-slsqp", "jaxwalk-from-ipopt"
+)  # fmt: skip
 
 
 def _positive(args, *names) -> None:
@@ -1002,7 +1004,8 @@ def main(argv=None) -> int:
         "--solvers",
         default="jaxwalk,ipopt,slsqp",
         help="peers: comma-separated solvers to run (ipopt needs pip install -e '.[peers]'; "
-        "ipopt-from-jaxwalk: IPOPT warm-started at jaxwalk's final point of each start)",
+        "ipopt-from-jaxwalk: IPOPT warm-started at jaxwalk's final point of each start; "
+        "jaxwalk-from-slsqp, jaxwalk-from-ipopt: jaxwalk warm-started at that peer's)",
     )
     b.add_argument(
         "--max-time", type=float, default=1800.0, help="peers: CPU seconds per start per peer"

@@ -131,7 +131,7 @@ def _key(name, static, args) -> str:
     parts, tree = jax.tree.flatten(shown)
     h = hashlib.sha256()
     x64 = repr(bool(jax.config.jax_enable_x64))
-    for part in (name, repr(static), str(tree), _code_digest(), _environment(), x64):
+    for part in (name, repr(static), str(tree), _CODE_DIGEST, _environment(), x64):
         h.update(part.encode() + b"\0")
     for x in parts:
         if isinstance(x, (jax.Array, np.ndarray, np.generic, float, int, bool)):
@@ -177,12 +177,17 @@ def _digest_into(h, x) -> None:
         h.update(repr(x).encode())
 
 
-@functools.cache
-def _code_digest() -> str:
+def _read_code_digest() -> str:
     h = hashlib.sha256()
     for p in sorted(Path(__file__).parent.glob("*.py")):
         h.update(p.name.encode() + p.read_bytes())
     return h.hexdigest()
+
+
+# read when this module is imported, with the rest of jaxwalk at the start of a process, not at
+# its first program: a source file edited in between would file programs traced from the code
+# the process had loaded under the edited code's keys, for every later run to load
+_CODE_DIGEST = _read_code_digest()
 
 
 @functools.cache

@@ -165,16 +165,27 @@ def lanes_of(problems, index) -> P.Problem:
     return P.Problem(problems[0].robot, problems[0].layout, gait)
 
 
-def start_all(lanes, x0, settings):
+def start_all(lanes, x0, settings, multipliers=None):
     """The solver state of every lane before its first step (the one vmap of the search):
-    lanes is the per-lane problem (`lanes_of`), x0 (B, n) the lanes' starts. This and the
-    other programs of the search run as stored traced programs (`programs.call`)."""
-    return programs.call("start_all", _start_all, (lanes, x0), (settings,))
+    lanes is the per-lane problem (`lanes_of`), x0 (B, n) the lanes' starts; `multipliers`
+    (lam_eq (B, m_eq), lam_in (B, m_in), mu (B,)) warm-start each lane at a point another run
+    or solver ended on (`solver.init`). This and the other programs of the search run as
+    stored traced programs (`programs.call`)."""
+    if multipliers is None:
+        return programs.call("start_all", _start_all, (lanes, x0), (settings,))
+    return programs.call("warm_start_all", _warm_start_all, (lanes, x0, multipliers), (settings,))
 
 
 @functools.partial(jax.jit, static_argnames=("settings",))
 def _start_all(lanes, x0, settings):
     return jax.vmap(lambda p, x: S.init(_model(p, x.dtype), x, settings))(lanes, x0)
+
+
+@functools.partial(jax.jit, static_argnames=("settings",))
+def _warm_start_all(lanes, x0, multipliers, settings):
+    return jax.vmap(lambda p, x, m: S.init(_model(p, x.dtype), x, settings, m))(
+        lanes, x0, multipliers
+    )
 
 
 def resume_all(lanes, state, until, settings):

@@ -396,8 +396,18 @@ def model_step(model: Model, lin, b, lam_eq, lam_in, mu, nu, iters: int, tol: fl
     return p, pred
 
 
-def init(model: Model, x0, settings: Settings = Settings()) -> State:
-    """The loop state before the first linearisation (one start; vmappable)."""
+def init(
+    model: Model, x0, settings: Settings = Settings(), multipliers: tuple | None = None
+) -> State:
+    """The loop state before the first linearisation (one start; vmappable).
+
+    `multipliers` (lam_eq, lam_in, mu) warm-start the augmented Lagrangian at a point another
+    run or solver ended on (signs as in `Result`; mu > 0 the first penalty). With none, the
+    multipliers start at zero, and the first inner problems minimise the cost under a small
+    penalty only: they leave the neighbourhood of a minimum the start may already be at (SLSQP's
+    points of the paper case were left by 0.2 rad). With a minimum's own multipliers, psi's
+    gradient vanishes there and the first multiplier update certifies it or polishes it in place.
+    """
     s = settings
     x0 = jnp.asarray(x0)
     dtype = x0.dtype
@@ -406,6 +416,12 @@ def init(model: Model, x0, settings: Settings = Settings()) -> State:
     n = x0.shape[0]
     sc = lambda v: jnp.asarray(v, dtype)  # noqa: E731
     i0 = jnp.asarray(0, jnp.int32)
+    if multipliers is None:
+        lam_eq, lam_in, mu = jnp.zeros((m_eq,), dtype), jnp.zeros((m_in,), dtype), s.penalty_init
+    else:
+        lam_eq, lam_in, mu = multipliers
+        lam_eq = jnp.clip(jnp.asarray(lam_eq, dtype), -s.multiplier_max, s.multiplier_max)
+        lam_in = jnp.clip(jnp.asarray(lam_in, dtype), 0.0, s.multiplier_max)
     return State(
         x=x0,
         lin=lin0,
@@ -414,9 +430,9 @@ def init(model: Model, x0, settings: Settings = Settings()) -> State:
         p=jnp.zeros_like(x0),
         pred=sc(1.0),
         fresh=jnp.asarray(True),
-        lam_eq=jnp.zeros((m_eq,), dtype),
-        lam_in=jnp.zeros((m_in,), dtype),
-        mu=sc(s.penalty_init),
+        lam_eq=lam_eq,
+        lam_in=lam_in,
+        mu=sc(mu),
         prev_kkt=sc(jnp.inf),
         b=s.bfgs_init * jnp.eye(n, dtype=dtype),
         nu=sc(s.damping_init),
@@ -441,11 +457,12 @@ def _step(model: Model, s: Settings, c: State) -> State:
     lin_t = model.linearize(x_t)
     finite = _finite(lin_t.f, lin_t.c_eq, lin_t.c_in)
     first = c.n_evals == 0
-    # the first penalty: ALGENCAN's rule from f and the violation at x0
+    # the first penalty: ALGENCAN's rule from f and the violation at x0 (where none was given:
+    # penalty_init 0 and no warm start)
     ce0, ci0 = lin_t.c_eq, lin_t.c_in
     viol2 = 0.5 * (jnp.sum(ce0 * ce0) + jnp.sum(jnp.maximum(ci0, 0.0) ** 2))
     mu0 = jnp.clip(10.0 * jnp.maximum(1.0, jnp.abs(lin_t.f)) / jnp.maximum(1.0, viol2), 1e-8, 1e8)
-    mu = jnp.where(first & (s.penalty_init <= 0), mu0, c.mu).astype(dtype)
+    mu = jnp.where(first & (c.mu <= 0), mu0, c.mu).astype(dtype)
     psi_t, w_eq_t, w_in_t = merit(lin_t.f, lin_t.c_eq, lin_t.c_in, c.lam_eq, c.lam_in, mu)
     rho = (c.psi - psi_t) / jnp.maximum(c.pred, 1e-300)
     good = finite & (c.fresh | (rho >= s.accept))
@@ -549,9 +566,13 @@ def resume(model: Model, state: State, until, settings: Settings = Settings()) -
     return jax.lax.while_loop(cond, lambda c: _step(model, settings, c), state)
 
 
-def minimize(model: Model, x0, settings: Settings = Settings()) -> Result:
-    """Solve from x0 to the certificate or the budget (one start; vmap for many)."""
-    return result(resume(model, init(model, x0, settings), settings.max_evals, settings))
+def minimize(
+    model: Model, x0, settings: Settings = Settings(), multipliers: tuple | None = None
+) -> Result:
+    """Solve from x0 to the certificate or the budget (one start; vmap for many);
+    `multipliers` (lam_eq, lam_in, mu) warm-start it (`init`)."""
+    state = init(model, x0, settings, multipliers)
+    return result(resume(model, state, settings.max_evals, settings))
 
 
 def result(c: State) -> Result:

@@ -143,6 +143,35 @@ def test_a_pool_of_lanes_solves_every_start(small_problem, small_run):
     assert np.all(n_evals <= settings.max_evals)
 
 
+def test_a_warm_start_at_certified_points_keeps_them(small_problem, small_run):
+    """Started at the search's own certified points with their saved multipliers (and a large
+    first penalty), every lane certifies again next to where it stands, within a few dozen
+    linearisations: a point that is a minimum to the solver stays one when it is started
+    there. (Measured: 5-35 linearisations, moves of 2e-5 to 1.7e-2 along the flat directions
+    of points certified at stationarity 6e-5 to 9e-5 of 1e-4; a cold start from the same
+    points moved up to 8e-2.)"""
+    folder, _ = small_run
+    sol = io.read_npz(folder / "solutions.npz")
+    conv = np.asarray(sol["converged"], bool)
+    assert conv.any()
+    prob = small_problem
+    x = jnp.asarray(prob.x_of(jnp.asarray(sol["ctrl"])), jnp.float64)
+    settings = search.settings_of(SMALL)
+    lanes = search.lanes_of([prob], np.zeros(len(x), int))
+    mult = (
+        jnp.asarray(sol["lam_eq"], jnp.float64),
+        jnp.asarray(sol["lam_in"], jnp.float64),
+        jnp.full((len(x),), 1e3, jnp.float64),
+    )
+    state = search.start_all(lanes, x, settings, mult)
+    until = jnp.full((len(x),), settings.max_evals, jnp.int32)
+    res = search.S.result(search.resume_all(lanes, state, until, settings))
+    moved = np.max(np.abs(np.asarray(res.x) - np.asarray(x)), axis=1)
+    for i in np.flatnonzero(conv):
+        assert bool(res.converged[i]), (i, res.stationarity[i], res.n_evals[i])
+        assert int(res.n_evals[i]) <= 60 and moved[i] < 5e-2, (i, res.n_evals[i], moved[i])
+
+
 class ThreadHosts:
     """One of two processes of a run played by a thread of this one: `runtime.Hosts`' two
     exchanges, through a barrier (the real ones are collectives of jax.distributed)."""

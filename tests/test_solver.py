@@ -528,3 +528,48 @@ def test_the_newton_bench_table_shows_each_value_against_the_first():
     assert "| 0 | 3/4 | 6.4123 | 6.4505 | 2000 | 80 | 12.50 | 1.00x | 1.00x | yes |" in md
     assert "| 0.001 | 0/4 | - | - | 2000 | 80 | 12.50 | 1.25x | 1.20x | no |" in md
     assert "| 0.001 | 2 | 90 | 64 | 9.5 | 0/4 |" in md
+
+
+def _two_minima(x, args):
+    """(x + 2)^2 on |x| >= 1: the global minimum x = -2 (f 0, nothing active) and a local one on
+    the constraint at x = 1 (f 9, lam 3: f' = 6 = lam * 2)."""
+    return (x[0] + 2.0) ** 2, _empty(x), jnp.array([1.0 - x[0] ** 2])
+
+
+def test_warm_start_stays_at_a_minimum_that_a_cold_start_leaves():
+    """Started at the local minimum x = 1 with no multipliers, the first inner problems (cost and
+    a small penalty) run off to the global one; with the minimum's own multipliers the solver
+    certifies it where it stands, at the first multiplier update (the second linearisation: the
+    first takes the start as it is)."""
+    model = dense_model(lambda x: _two_minima(x, None))
+    s = SETTINGS._replace(penalty_init=0.1)
+    x0 = jnp.array([1.0], F64)
+    cold = jax.jit(lambda x: minimize(model, x, s))(x0)
+    assert bool(cold.converged) and abs(float(cold.x[0]) + 2.0) < 1e-3, cold
+    warm = jax.jit(lambda x: minimize(model, x, s, (_empty(x), jnp.array([3.0], F64), 10.0)))(x0)
+    assert bool(warm.converged), warm
+    assert float(warm.x[0]) == 1.0 and float(warm.f) == 9.0, warm
+    assert int(warm.n_outer) == 0 and int(warm.n_evals) == 2, warm
+    np.testing.assert_allclose(np.asarray(warm.lam_in), [3.0], rtol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "prob", [p for p in PROBLEMS if p.lam_in is not None or p.lam_eq is not None],
+    ids=lambda p: p.name,
+)  # fmt: skip
+def test_warm_start_near_a_known_optimum_polishes_it_in_place(prob: Problem):
+    """From 1e-4 off a known optimum, with its multipliers off by 1e-3 relative and a moderate
+    penalty, the solver certifies the same optimum, within a few outer updates (the inner
+    tolerance still falls from its first value, by 10 per update, to the certificate's)."""
+    rng = np.random.default_rng(0)
+    x0 = jnp.asarray(prob.x_star + 1e-4 * rng.standard_normal(prob.x_star.shape), F64)
+    m_eq, m_in = (np.shape(a)[0] for a in prob.fun(x0, prob.args)[1:])
+    lam_eq = np.zeros(m_eq) if prob.lam_eq is None else prob.lam_eq * (1 + 1e-3)
+    lam_in = np.zeros(m_in) if prob.lam_in is None else prob.lam_in * (1 + 1e-3)
+    model = _model(prob)
+    mult = (jnp.asarray(lam_eq, F64), jnp.asarray(lam_in, F64), 100.0)
+    warm = jax.jit(lambda x: minimize(model, x, SETTINGS, mult))(x0)
+    assert bool(warm.converged), warm
+    np.testing.assert_allclose(np.asarray(warm.x), prob.x_star, atol=prob.x_tol)
+    np.testing.assert_allclose(float(warm.f), prob.f_star, atol=1e-4, rtol=1e-6)
+    assert int(warm.n_evals) <= 25 and int(warm.n_outer) <= 8, warm
