@@ -457,12 +457,17 @@ def _step(model: Model, s: Settings, c: State) -> State:
     lin_t = model.linearize(x_t)
     finite = _finite(lin_t.f, lin_t.c_eq, lin_t.c_in)
     first = c.n_evals == 0
-    # the first penalty: ALGENCAN's rule from f and the violation at x0 (where none was given:
-    # penalty_init 0 and no warm start)
+    # the first penalty: ALGENCAN's rule from f and the violation at x0, where the settings ask
+    # for it (penalty_init 0) and no warm start gave one. With penalty_init > 0 the test is the
+    # constant it always was: a traced test of c.mu there changed how XLA compiled the step, and
+    # with it the last bits of the cold starts' arithmetic and the minima some of them reached
     ce0, ci0 = lin_t.c_eq, lin_t.c_in
     viol2 = 0.5 * (jnp.sum(ce0 * ce0) + jnp.sum(jnp.maximum(ci0, 0.0) ** 2))
     mu0 = jnp.clip(10.0 * jnp.maximum(1.0, jnp.abs(lin_t.f)) / jnp.maximum(1.0, viol2), 1e-8, 1e8)
-    mu = jnp.where(first & (c.mu <= 0), mu0, c.mu).astype(dtype)
+    rule = first & (s.penalty_init <= 0)
+    if s.penalty_init <= 0:
+        rule = rule & (c.mu <= 0)
+    mu = jnp.where(rule, mu0, c.mu).astype(dtype)
     psi_t, w_eq_t, w_in_t = merit(lin_t.f, lin_t.c_eq, lin_t.c_in, c.lam_eq, c.lam_in, mu)
     rho = (c.psi - psi_t) / jnp.maximum(c.pred, 1e-300)
     good = finite & (c.fresh | (rho >= s.accept))
