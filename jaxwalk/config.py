@@ -239,8 +239,7 @@ class CaseConfig:
             (``start_state``, ``end_state``).
         warm_starts: this many of the ``n_starts`` starts are taken from the best converged
             solutions of the nearest complete case of the same sweep folder that differs only in
-            gait (stride, width, step time), each with the multipliers that certified it
-            (`search.WARM_PENALTY`); 0: all starts random.
+            gait (stride, width, step time); 0: all starts random.
         constraints: constraint settings.
         solver: solver settings.
         start_state: the state at t = 0 of a fixed-configuration step (``periodic = false``).

@@ -808,13 +808,6 @@ def _model_layout(problem: Problem):
     return _layout_of(problem.robot, problem.layout)
 
 
-def row_counts(problem: Problem) -> tuple[int, int]:
-    """(m_eq, m_in): the rows of c_eq and c_in of `nlp` (the robot's and the layout's, not the
-    gait's), without a trace of its own after the first per robot and layout."""
-    lay = _model_layout(problem)
-    return len(lay["eq_pos"]), len(lay["in_pos"])
-
-
 @functools.cache
 def _layout_of(robot: Robot, layout: Layout):
     with jax.ensure_compile_time_eval():  # numbers, even when first asked for inside a jit

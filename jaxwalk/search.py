@@ -415,10 +415,6 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
     began = [0.0] * len(jobs)
     before = [0.0] * len(jobs)  # solve seconds an interrupted earlier run spent on the job
     kept = [time.perf_counter()] * len(jobs)  # when its finished starts were last kept
-    # the rows of the layout's constraints (every job's: one robot and layout), and each job's
-    # first multipliers (lam_eq, lam_in, mu) per start where it warm-starts any (`multipliers`)
-    m_eq, m_in = P.row_counts(problems[0])
-    mults: list = [None] * len(jobs)
     lane_job = np.full(b, -1)  # the job and the start in each lane, -1 when idle
     lane_start = np.full(b, -1)
     queue = [0, 0]  # the next (job, start) to admit
@@ -454,16 +450,6 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
                     return None
                 blank = np.zeros((jobs[j].n, problems[j].n_free), jobs[j].dtype)
                 x0s[j] = hosts.share(np.asarray(jobs[j].begin()) if hosts.main else blank)
-                if getattr(jobs[j], "multipliers", None) is not None:
-                    got = jobs[j].multipliers() if hosts.main else None
-                    warm = hosts.share(np.asarray(got is not None))
-                    if warm:
-                        n, dt = jobs[j].n, jobs[j].dtype
-                        shapes = ((n, m_eq), (n, m_in), (n,))
-                        none = tuple(np.zeros(sh, dt) for sh in shapes)
-                        mults[j] = hosts.share(
-                            tuple(np.asarray(a, dt) for a in got) if hosts.main else none
-                        )
                 began[j] = time.perf_counter()
                 restore(j)
             i = queue[1]
@@ -480,19 +466,14 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
             picks.append((lane, *pick))
         return picks
 
-    def fresh(picks):  # this process's lanes' problems, starts and first multipliers
+    def fresh(picks):  # this process's lanes' problems and starts, the picks' rows set
         job = np.zeros(b, int)
         dtype = next(x for x in x0s if x is not None).dtype
         x0 = np.zeros((b, problems[0].n_free), dtype)
-        lam_eq, lam_in = np.zeros((b, m_eq), dtype), np.zeros((b, m_in), dtype)
-        mu = np.full(b, settings.penalty_init, dtype)  # a cold start's: no multipliers yet
         for lane, j, i in picks:
             job[lane], x0[lane] = j, x0s[j][i]
             lane_job[lane], lane_start[lane] = j, i
-            if mults[j] is not None:
-                lam_eq[lane], lam_in[lane], mu[lane] = (a[i] for a in mults[j])
-        rows = (lanes_of(problems, job[mine]), x0[mine], (lam_eq[mine], lam_in[mine], mu[mine]))
-        return _blocks(rows, devices)
+        return _blocks((lanes_of(problems, job[mine]), x0[mine]), devices)
 
     t1 = time.perf_counter()
     first = fresh(admit(range(b)))
@@ -501,8 +482,8 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
     def load(k):
         """Device k's programs: a call that runs no step compiles the solve (and fills jit's
         cache, which .lower().compile() does not, so that later calls reuse the program)."""
-        lanes, x0, m = first[k]
-        h = (lanes, start_all(lanes, x0, settings, m))
+        lanes, x0 = first[k]
+        h = (lanes, start_all(lanes, x0, settings))
         jax.block_until_ready(resume_all(*h, zero[k], settings))
         jax.block_until_ready(refill(h, h, zero[k] > 0))
         return h
@@ -589,10 +570,8 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
             take = np.zeros(b, bool)
             take[[lane for lane, _, _ in picks]] = True
             held = [
-                refill(h, (new_lanes, start_all(new_lanes, x0, settings, m)), t)
-                for h, (new_lanes, x0, m), t in zip(
-                    held, fresh(picks), _blocks(take[mine], devices)
-                )
+                refill(h, (new_lanes, start_all(new_lanes, x0, settings)), t)
+                for h, (new_lanes, x0), t in zip(held, fresh(picks), _blocks(take[mine], devices))
             ]
             n_evals = now = np.where(take, 0, now)  # a new start has made no linearisation yet
         if bar is not None:
@@ -730,35 +709,24 @@ def best_trajectory(problem: P.Problem, ctrl) -> dict:
     }
 
 
-WARM_PENALTY = 10.0
-"""The first penalty of a warm start from a neighbouring gait's solution, which also takes that
-solution's multipliers. Measured on eight warm starts of the gait library (the two best
-solutions of four neighbours 0.075 m of stride apart, commit 7f95907, float64): with no
-multipliers (as before) they certified after 756 linearisations on average; with the
-multipliers and a first penalty of 10, after 359, every one at the same or a lower cost (4.29
-against 4.55 J and 4.30 against 4.92 J at two); with 1, after 360, one 1.3 % dearer; with 0.1
-(the cold starts' first penalty), after 529; with 100, after 466; with 1000, three of the eight
-stopped on the budget of 1000."""
-
 # Config keys a warm-start source may differ in (everything else must match, so that its
 # control points have the same shape and meaning).
 _GAIT_KEYS = ("name", "stride", "width", "step_time", "seed", "n_starts", "warm_starts")
 
 
-def warm_start_source(case: CaseConfig, out: Path) -> tuple:
+def warm_start_source(case: CaseConfig, out: Path) -> tuple[str | None, np.ndarray | None]:
     """The nearest complete neighbour of ``case`` in the sweep folder ``out`` and its best
-    converged solutions (up to ``case.warm_starts``, cheapest first) with their multipliers.
+    converged solutions (up to ``case.warm_starts``, cheapest first).
 
     Neighbours are the case folders whose config differs only in the gait (stride, width, step
     time), seed and start counts, with at least one converged start; distance is measured in
     units of 0.1 m of stride, 0.05 m of width and 0.2 s of step time.
 
     Returns:
-        (case name, ctrl (M, 12, Np), (lam_eq (M, m_eq), lam_in (M, m_in)) or None where the
-        neighbour's solutions.npz has none), or (None, None, None) when there is no neighbour.
+        (case name, ctrl (M, 12, Np)) or (None, None) when there is none.
     """
     if case.warm_starts <= 0 or not out.is_dir():
-        return None, None, None
+        return None, None
     mine = {k: v for k, v in case.to_dict().items() if k not in _GAIT_KEYS}
     best: tuple[float, str] | None = None
     for folder in sorted(out.iterdir()):
@@ -778,12 +746,11 @@ def warm_start_source(case: CaseConfig, out: Path) -> tuple:
         if best is None or d < best[0]:
             best = (d, folder.name)
     if best is None:
-        return None, None, None
+        return None, None
     sol = io.read_npz(out / best[1] / "solutions.npz")
     ok = np.flatnonzero(np.asarray(sol["converged"], bool))
-    pick = ok[np.argsort(np.asarray(sol["cost"])[ok])][: case.warm_starts]
-    lam = (sol["lam_eq"][pick], sol["lam_in"][pick]) if "lam_in" in sol else None
-    return best[1], np.asarray(sol["ctrl"])[pick], lam
+    order = ok[np.argsort(np.asarray(sol["cost"])[ok])]
+    return best[1], np.asarray(sol["ctrl"])[order[: case.warm_starts]]
 
 
 def _versions() -> dict:
@@ -884,7 +851,7 @@ class CaseJob:
         self.n, self.dtype = case.n_starts, np.dtype(case.solver.dtype)
         self.main = Hosts().main  # the main process judges the starts and writes the files
         self.run = None  # run.json's record, on the main process
-        self._warm = None  # (source, ctrl, multipliers) found by `ready`, taken by `begin`
+        self._warm = None  # (source, ctrl) found by `ready`, taken by `begin`
         self.resumed_s = 0.0  # solve seconds of an interrupted earlier run (`saved`)
 
     def ready(self) -> bool:
@@ -909,32 +876,15 @@ class CaseJob:
             f"{case.width} m, step {case.step_time} s, Np {case.n_ctrl}, {case.n_via} via "
             f"points, {case.n_starts} starts, init {case.init}, {case.solver.dtype}"
         )
-        self.source, warm_ctrl, self.warm_lam = self._warm or warm_start_source(case, self.out)
+        self.source, warm_ctrl = self._warm or warm_start_source(case, self.out)
         self.n_warm = 0 if warm_ctrl is None else min(len(warm_ctrl), case.n_starts)
         if self.n_warm:
-            log(
-                f"  warm start: {self.n_warm} starts from the best solutions of case "
-                f"{self.source}" + (", with their multipliers" if self.warm_lam else "")
-            )
+            log(f"  warm start: {self.n_warm} starts from the best solutions of case {self.source}")
         self.init_ctrl, self.n_ok, x0 = starts_of(
             self.problem, case.n_starts, case.seed, case.init, case.solver.dtype, warm_ctrl, log
         )
         self.x0 = np.asarray(x0)
         return x0
-
-    def multipliers(self):
-        """The first multipliers of the starts (`run_pool`), after `begin`: the warm starts'
-        neighbour's own (they certified its solutions), with the first penalty WARM_PENALTY;
-        None where no start has any (every start cold)."""
-        if not self.n_warm or self.warm_lam is None:
-            return None
-        n, m = self.case.n_starts, self.n_warm
-        (eq, inq), dt = self.warm_lam, self.x0.dtype
-        lam_eq, lam_in = np.zeros((n, eq.shape[1]), dt), np.zeros((n, inq.shape[1]), dt)
-        lam_eq[:m], lam_in[:m] = eq[:m], inq[:m]
-        mu = np.full(n, self.case.solver.penalty_init, dt)
-        mu[:m] = WARM_PENALTY
-        return lam_eq, lam_in, mu
 
     @property
     def progress_path(self) -> Path:

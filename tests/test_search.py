@@ -143,49 +143,33 @@ def test_a_pool_of_lanes_solves_every_start(small_problem, small_run):
     assert np.all(n_evals <= settings.max_evals)
 
 
-class WarmJob(search._Given):
-    """A pool job whose starts carry first multipliers (`CaseJob.multipliers`)."""
-
-    def __init__(self, problem, x0, multipliers):
-        super().__init__(problem, x0)
-        self._multipliers = multipliers
-
-    def multipliers(self):
-        return self._multipliers
-
-
 def test_a_warm_start_at_certified_points_keeps_them(small_problem, small_run):
-    """SMALL's 4 raw starts (cold: no multipliers) and, in the same pool of 4 lanes, its 4
-    final points with their saved multipliers and a first penalty of 1000. The cold starts end
-    bit for bit as in the search (small_run): a lane's first multipliers are its own. Each
-    certified point certifies again next to where it stands within a few dozen linearisations:
-    a minimum to the solver stays one when it is started there. (Measured: 5-35
-    linearisations, moves of 2e-5 to 1.7e-2 along the flat directions of points certified at
-    stationarity 6e-5 to 9e-5 of 1e-4; a cold start from the same points moved up to 8e-2.)"""
+    """Started at the search's own certified points with their saved multipliers (and a large
+    first penalty), every lane certifies again next to where it stands, within a few dozen
+    linearisations: a point that is a minimum to the solver stays one when it is started
+    there. (Measured: 5-35 linearisations, moves of 2e-5 to 1.7e-2 along the flat directions
+    of points certified at stationarity 6e-5 to 9e-5 of 1e-4; a cold start from the same
+    points moved up to 8e-2.)"""
     folder, _ = small_run
     sol = io.read_npz(folder / "solutions.npz")
     conv = np.asarray(sol["converged"], bool)
     assert conv.any()
-    prob, settings = small_problem, search.settings_of(SMALL)
-    _, _, raw = search.starts_of(prob, 4, SMALL.seed, SMALL.init, "float64", log=lambda s: None)
-    final = np.asarray(prob.x_of(jnp.asarray(sol["ctrl"])), np.float64)
-    x0 = np.concatenate([np.asarray(raw), final])
-    zeros = np.zeros_like
+    prob = small_problem
+    x = jnp.asarray(prob.x_of(jnp.asarray(sol["ctrl"])), jnp.float64)
+    settings = search.settings_of(SMALL)
+    lanes = search.lanes_of([prob], np.zeros(len(x), int))
     mult = (
-        np.concatenate([zeros(sol["lam_eq"]), sol["lam_eq"]]),
-        np.concatenate([zeros(sol["lam_in"]), sol["lam_in"]]),
-        np.array([settings.penalty_init] * 4 + [1e3] * 4),
+        jnp.asarray(sol["lam_eq"], jnp.float64),
+        jnp.asarray(sol["lam_in"], jnp.float64),
+        jnp.full((len(x),), 1e3, jnp.float64),
     )
-    job = WarmJob(prob, x0, mult)
-    search.run_pool([job], settings, pool=4, log=lambda s: None, progress=False)
-    res = job.result[0]
-    ctrl = np.asarray(prob.ctrl(jnp.asarray(res.x[:4], jnp.float64)))
-    assert ctrl.tobytes() == sol["ctrl"].tobytes()
-    moved = np.max(np.abs(np.asarray(res.x[4:]) - final), axis=1)
-    n_evals = np.asarray(res.n_evals[4:])
+    state = search.start_all(lanes, x, settings, mult)
+    until = jnp.full((len(x),), settings.max_evals, jnp.int32)
+    res = search.S.result(search.resume_all(lanes, state, until, settings))
+    moved = np.max(np.abs(np.asarray(res.x) - np.asarray(x)), axis=1)
     for i in np.flatnonzero(conv):
-        assert bool(res.converged[4 + i]), (i, res.stationarity[4 + i], n_evals[i])
-        assert n_evals[i] <= 60 and moved[i] < 5e-2, (i, n_evals[i], moved[i])
+        assert bool(res.converged[i]), (i, res.stationarity[i], res.n_evals[i])
+        assert int(res.n_evals[i]) <= 60 and moved[i] < 5e-2, (i, res.n_evals[i], moved[i])
 
 
 class ThreadHosts:
@@ -474,10 +458,7 @@ def test_warm_start_source_picks_the_nearest_converged_gait(tmp_path):
         cost = np.array([3.0, 1.0, 2.0, np.nan])
         ctrl = np.arange(4)[:, None, None] * np.ones((4, 12, c.n_ctrl))
         conv = np.array([True, True, n_conv > 2, False])
-        lam = np.arange(4)[:, None] * np.ones((4, 3))  # each start's multipliers: its index
-        io.write_npz(
-            d / "solutions.npz", ctrl=ctrl, cost=cost, converged=conv, lam_eq=lam, lam_in=lam
-        )
+        io.write_npz(d / "solutions.npz", ctrl=ctrl, cost=cost, converged=conv)
         io.write_npz(d / "best.npz", ctrl=ctrl[1])
         records.write_run(d, run_record(c.to_dict(), {"n_converged": n_conv}))
 
@@ -485,13 +466,10 @@ def test_warm_start_source_picks_the_nearest_converged_gait(tmp_path):
     write("near", 3, stride=0.20)
     write("far", 3, stride=0.40)
     write("other_np", 3, stride=0.25, n_ctrl=10)  # a different problem: never a source
-    name, ctrl, (lam_eq, lam_in) = warm_start_source(me, tmp_path)
+    name, ctrl = warm_start_source(me, tmp_path)
     assert name == "near"
     np.testing.assert_array_equal(ctrl[:, 0, 0], [1.0, 2.0])  # cheapest converged first
-    np.testing.assert_array_equal(lam_eq[:, 0], [1.0, 2.0])  # the same solutions' multipliers
-    np.testing.assert_array_equal(lam_in[:, 0], [1.0, 2.0])
-    none = (None, None, None)
-    assert warm_start_source(dataclasses.replace(me, warm_starts=0), tmp_path) == none
+    assert warm_start_source(dataclasses.replace(me, warm_starts=0), tmp_path) == (None, None)
 
 
 def test_the_first_penalty_is_the_case_setting():
