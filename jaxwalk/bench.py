@@ -193,8 +193,9 @@ the peer's own or least squares) and the first penalty WARM_PENALTY: does jaxwal
 peer's minimum, and certify it?"""
 
 WARM_PENALTY = 1e3
-"""The first penalty of a warm start at another solver's point: about where jaxwalk's own
-penalty stands when it certifies a paper-case start."""
+"""The first penalty of a warm start at another solver's point: large, so that the first inner
+problems stay next to that point (with it, all 8 of SLSQP's points of the paper case certified
+after 6-20 linearisations, results/bench/peers)."""
 
 
 def check_polish_inputs(folder: Path, starts: int, solvers) -> None:
