@@ -320,15 +320,12 @@ def _warm_points(problem, folder: Path, solver: str, starts: int):
     from jaxwalk import certify as C
 
     peer = solver[len(WARM) :]
-    xs, eqs, ins = [], [], []
-    for i in range(starts):
-        d = io.read_npz(folder / f"{peer}_{i}.npz")
-        x = np.asarray(d["x"], np.float64)
-        if bool(d["has_multipliers"]):
-            le, li = d["lam_eq"], d["lam_in"]
-        else:
-            le, li = (np.zeros(len(a)) for a in C.jacobian(problem)(jnp.asarray(x))[1:3])
-        xs.append(x), eqs.append(le), ins.append(li)
+    found = [io.read_npz(folder / f"{peer}_{i}.npz") for i in range(starts)]
+    xs = [np.asarray(d["x"], np.float64) for d in found]
+    # a peer without multipliers (SLSQP): certify_kkt_point looks for them from zero
+    rows = [len(a) for a in C.jacobian(problem)(jnp.asarray(xs[0]))[1:3]]
+    none = [np.zeros(m) for m in rows]
+    eqs, ins = zip(*((d["lam_eq"], d["lam_in"]) if d["has_multipliers"] else none for d in found))
     c = problem.case.solver
     _, lam_eq, lam_in = C.certify_kkt_point(
         problem, np.stack(xs), np.stack(eqs), np.stack(ins),
