@@ -167,18 +167,28 @@ def main_dynamics(args) -> int:
 # ---------------------------------------- peers: the same starts and NLP for outside solvers
 
 
-def peer_starts(config: str, starts: int):
-    """The problem of the sweep file's first case and its first `starts` initial guesses
-    (float64, the search's own guesses: start i is the same in any batch)."""
+def start_indices(starts) -> list[int]:
+    """Start indices from K (the first K starts) or an explicit list of indices."""
+    if isinstance(starts, int):
+        return list(range(starts))
+    return sorted({int(i) for i in starts})
+
+
+def peer_starts(config: str, starts):
+    """The problem of the sweep file's first case and the initial guesses (float64, the
+    search's own: start i is the same in any batch) of `starts`: the first K (an int) or the
+    listed start indices (in `start_indices` order)."""
     import dataclasses
 
     from jaxwalk.config import load_sweep
     from jaxwalk.search import initial_guesses, prepare
 
-    case = dataclasses.replace(load_sweep(config)[0], n_starts=starts, name="peers")
+    index = start_indices(starts)
+    n = index[-1] + 1
+    case = dataclasses.replace(load_sweep(config)[0], n_starts=n, name="peers")
     problem = prepare(case, config)
-    ctrl, _ = initial_guesses(problem, jax.random.PRNGKey(case.seed), starts, case.init, "float64")
-    return problem, np.asarray(problem.x_of(ctrl))
+    ctrl, _ = initial_guesses(problem, jax.random.PRNGKey(case.seed), n, case.init, "float64")
+    return problem, np.asarray(problem.x_of(ctrl))[index]
 
 
 POLISH = "ipopt-from-jaxwalk"
@@ -198,7 +208,7 @@ problems stay next to that point (with it, all 8 of SLSQP's points of the paper 
 after 6-20 linearisations, results/bench/peers)."""
 
 
-def check_polish_inputs(folder: Path, starts: int, solvers) -> None:
+def check_polish_inputs(folder: Path, starts, solvers) -> None:
     """Refuse ipopt-from-jaxwalk (jaxwalk-from-<peer>) where jaxwalk's (the peer's) points of
     the starts are neither in `folder` nor solved before it in the same run (InputError naming
     the first missing file)."""
@@ -207,7 +217,9 @@ def check_polish_inputs(folder: Path, starts: int, solvers) -> None:
         source = "jaxwalk" if s == POLISH else s[len(WARM) :] if s.startswith(WARM) else None
         if source is None or source in solvers[:k]:
             continue
-        missing = [i for i in range(starts) if not (Path(folder) / f"{source}_{i}.npz").is_file()]
+        missing = [
+            i for i in start_indices(starts) if not (Path(folder) / f"{source}_{i}.npz").is_file()
+        ]
         if missing:
             raise InputError(
                 f"{Path(folder) / f'{source}_{missing[0]}.npz'}: missing; --solvers {s} starts "
@@ -252,7 +264,7 @@ def _solve_peer(
 _WORKER = {}
 
 
-def _worker_init(config: str, starts: int, hessian: bool) -> None:
+def _worker_init(config: str, starts, hessian: bool) -> None:
     """A peer worker process: JAX set up as the command line does, the problem built and its
     functions compiled (from the persistent cache) once per process."""
     from jaxwalk import peers
@@ -265,20 +277,21 @@ def _worker_init(config: str, starts: int, hessian: bool) -> None:
 
 
 def _worker_solve(
-    i: int, solver: str, path: str, max_time: float, hessian: str, options: dict
+    k: int, solver: str, path: str, max_time: float, hessian: str, options: dict
 ) -> None:
     _solve_peer(
-        _WORKER["problem"], _WORKER["x0"][i], solver, Path(path), max_time, hessian, options
+        _WORKER["problem"], _WORKER["x0"][k], solver, Path(path), max_time, hessian, options
     )
 
 
 def run_peer(
     problem, x0, solver: str, folder: Path, max_time: float, *,
-    hessian: str = "limited-memory", jobs: int = 1, config: str = "", starts: int = 0,
+    hessian: str = "limited-memory", jobs: int = 1, config: str = "", starts=0,
     options: dict | None = None,
 ) -> None:  # fmt: skip
     """Solve every start with an outside solver; each result is written to
-    folder/<solver>_<i>.npz as it finishes, and a rerun skips the starts already there.
+    folder/<solver>_<i>.npz as it finishes (i: the start's index, x0[k] the guess of the k-th
+    of `start_indices(starts)`), and a rerun skips the starts already there.
 
     One start per process at a time, `jobs` processes at once (each start's CPU time is its own
     process's); with jobs > 1 the workers rebuild the problem from `config` and `starts`.
@@ -287,15 +300,16 @@ def run_peer(
 
     options = dict(options or {})
     folder.mkdir(parents=True, exist_ok=True)
-    todo = [i for i in range(len(x0)) if not (folder / f"{solver}_{i}.npz").is_file()]
+    index = start_indices(starts)
+    todo = [k for k, i in enumerate(index) if not (folder / f"{solver}_{i}.npz").is_file()]
     if not todo:
         return
     exact = solver != "slsqp" and hessian == "exact"
     if jobs == 1:
         peers.compile_functions(problem, x0[0], hessian=exact)
-        for i in todo:
-            path = folder / f"{solver}_{i}.npz"
-            _solve_peer(problem, x0[i], solver, path, max_time, hessian, options)
+        for k in todo:
+            path = folder / f"{solver}_{index[k]}.npz"
+            _solve_peer(problem, x0[k], solver, path, max_time, hessian, options)
         return
     import concurrent.futures as cf
     import multiprocessing as mp
@@ -308,19 +322,21 @@ def run_peer(
         initargs=(config, starts, exact),
     ) as pool:
         futures = [
-            pool.submit(_worker_solve, i, solver, str(folder / f"{solver}_{i}.npz"), *args)
-            for i in todo
+            pool.submit(_worker_solve, k, solver, str(folder / f"{solver}_{index[k]}.npz"), *args)
+            for k in todo
         ]
         for f in cf.as_completed(futures):
             f.result()
 
 
-def _warm_points(problem, folder: Path, solver: str, starts: int):
-    """The peer's final points of the starts (S, n) and the closest multipliers there."""
+def _warm_points(problem, folder: Path, solver: str, starts):
+    """The peer's final points of the starts (S, n, in `start_indices` order) and the closest
+    multipliers there."""
     from jaxwalk import certify as C
 
     peer = solver[len(WARM) :]
-    found = [io.read_npz(folder / f"{peer}_{i}.npz") for i in range(starts)]
+    index = start_indices(starts)
+    found = [io.read_npz(folder / f"{peer}_{i}.npz") for i in index]
     xs = [np.asarray(d["x"], np.float64) for d in found]
     # a peer without multipliers (SLSQP): certify_kkt_point looks for them from zero
     rows = [len(a) for a in C.jacobian(problem)(jnp.asarray(xs[0]))[1:3]]
@@ -331,13 +347,16 @@ def _warm_points(problem, folder: Path, solver: str, starts: int):
         problem, np.stack(xs), np.stack(eqs), np.stack(ins),
         tol=c.tol, stat_tol=c.stat_tol, comp_tol=c.comp_tol,
     )  # fmt: skip
-    return np.stack(xs), (lam_eq, lam_in, np.full(starts, WARM_PENALTY))
+    return np.stack(xs), (lam_eq, lam_in, np.full(len(index), WARM_PENALTY))
 
 
-def _jaxwalk_starts(problem, x0, folder: Path, name: str = "jaxwalk", multipliers=None) -> None:
+def _jaxwalk_starts(
+    problem, x0, folder: Path, name: str = "jaxwalk", multipliers=None, index=None
+) -> None:
     """jaxwalk's batched solver on the same starts, all at once (its way of running), timed as
     CPU seconds of this process (every core it used) and wall seconds; `multipliers` warm-start
-    it (`search.start_all`), its results filed as `name`."""
+    it (`search.start_all`), its results filed as `name` under the starts' indices `index`
+    (default 0, 1, ...)."""
     from jaxwalk import search
 
     settings = search.settings_of(problem.case)
@@ -354,16 +373,17 @@ def _jaxwalk_starts(problem, x0, folder: Path, name: str = "jaxwalk", multiplier
     state = jax.block_until_ready(search.resume_all(lanes, state, until, settings))
     wall, cpu = time.perf_counter() - t, time.process_time() - c
     r = search.S.result(state)
-    for i in range(len(x0)):
+    index = list(range(len(x0))) if index is None else list(index)
+    for k, i in enumerate(index):
         io.write_npz(
             folder / f"{name}_{i}.npz",
-            x=np.asarray(r.x[i]),
-            lam_eq=np.asarray(r.lam_eq[i]),
-            lam_in=np.asarray(r.lam_in[i]),
+            x=np.asarray(r.x[k]),
+            lam_eq=np.asarray(r.lam_eq[k]),
+            lam_in=np.asarray(r.lam_in[k]),
             has_multipliers=True,
-            iterations=int(r.n_evals[i]),
+            iterations=int(r.n_evals[k]),
             time_s=cpu / len(x0),
-            status="certified by its own test" if bool(r.converged[i]) else "budget",
+            status="certified by its own test" if bool(r.converged[k]) else "budget",
             max_time=0.0,
         )
     io.write_json(
@@ -374,7 +394,7 @@ def _jaxwalk_starts(problem, x0, folder: Path, name: str = "jaxwalk", multiplier
 
 def bench_peers(
     config: str = "sweeps/paper.toml",
-    starts: int = 8,
+    starts=8,
     out: str = "results/bench/peers",
     solvers=("jaxwalk", "ipopt", "slsqp"),
     max_time: float = 1800.0,
@@ -383,7 +403,8 @@ def bench_peers(
     ipopt_options: dict | None = None,
 ) -> dict:
     """The same starts of the sweep file's first case, the same NLP, the same certificate, for
-    jaxwalk's batched solver and each peer: results/bench/peers.json and peers.md.
+    jaxwalk's batched solver and each peer: results/bench/peers.json and peers.md. `starts`:
+    the first K starts (an int) or a list of start indices (`start_indices`).
 
     Each (solver, start) result is kept in out/ as it finishes, so an interrupted run resumes
     (jaxwalk's batch as a whole: delete its files to rerun it). Times are CPU
@@ -399,16 +420,17 @@ def bench_peers(
     folder = Path(out)
     check_polish_inputs(folder, starts, solvers)
     folder.mkdir(parents=True, exist_ok=True)
+    index = start_indices(starts)
     problem, x0 = peer_starts(config, starts)
     for s in solvers:
         if s == "jaxwalk" or s.startswith(WARM):
-            done = all((folder / f"{s}_{i}.npz").is_file() for i in range(starts))
+            done = all((folder / f"{s}_{i}.npz").is_file() for i in index)
             if not (done and (folder / f"{s}_batch.json").is_file()):
                 if s == "jaxwalk":
-                    _jaxwalk_starts(problem, x0, folder)
+                    _jaxwalk_starts(problem, x0, folder, index=index)
                 else:
                     xs, multipliers = _warm_points(problem, folder, s, starts)
-                    _jaxwalk_starts(problem, xs, folder, s, multipliers)
+                    _jaxwalk_starts(problem, xs, folder, s, multipliers, index)
         else:
             run_peer(
                 problem, x0, s, folder, max_time,
@@ -419,7 +441,7 @@ def bench_peers(
     c = problem.case.solver
     for s in solvers:
         per = []
-        for i in range(starts):
+        for i in index:
             path = folder / f"{s}_{i}.npz"
             if not path.is_file():
                 continue
@@ -468,7 +490,8 @@ def bench_peers(
         }
     res = {
         "config": dataclasses.asdict(problem.case),
-        "starts": starts,
+        "starts": len(index),
+        "start_indices": index,
         "machine": {
             **search._machine(),
             "python": platform.python_version(),
@@ -484,6 +507,17 @@ def bench_peers(
     return res
 
 
+def _ranges(index) -> str:
+    """0, 1, 2, 5, 7, 8 -> '0-2, 5, 7-8'."""
+    runs = []
+    for i in index:
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs)
+
+
 def _capped(p: dict) -> bool:
     """A peer's start stopped by its CPU cap, not by its own convergence test."""
     return bool(p["capped_at_s"]) and p["cpu_s"] >= p["capped_at_s"]
@@ -491,8 +525,10 @@ def _capped(p: dict) -> bool:
 
 def _peers_markdown(res: dict) -> str:
     names = list(res["solvers"])
+    index = res.get("start_indices", list(range(res["starts"])))
+    which = "" if index == list(range(res["starts"])) else " (" + _ranges(index) + ")"
     lines = [
-        f"# Peers on the same {res['starts']} starts of `{res['config']['name']}`",
+        f"# Peers on the same {res['starts']} starts{which} of `{res['config']['name']}`",
         "",
         "Exact cost of eq. 5 (J per step), the certificate (`jaxwalk.certify`: feasibility in "
         "own units, scaled stationarity and complementarity) and CPU seconds per start, "
@@ -535,7 +571,7 @@ def _peers_markdown(res: dict) -> str:
         "| start | " + " | ".join(names) + " |",
         "|---|" + "---|" * len(names),
     ]
-    for i in range(res["starts"]):
+    for i in res.get("start_indices", range(res["starts"])):
         cells = []
         for s in names:
             per = {p["start"]: p for p in res["solvers"][s]["starts"]}

@@ -93,6 +93,24 @@ def _ipopt_options(items) -> dict:
     return options
 
 
+def _start_index(text: str | None) -> list[int] | None:
+    """--start-index: comma-separated start indices and ranges a-b (inclusive)."""
+    if text is None:
+        return None
+    index = []
+    try:
+        for part in text.split(","):
+            lo, sep, hi = part.strip().partition("-")
+            index += list(range(int(lo), int(hi) + 1)) if sep else [int(lo)]
+    except ValueError:
+        raise InputError(
+            f"--start-index: expected indices and ranges like 0-23,126, got {text!r}"
+        ) from None
+    if not index or min(index) < 0:
+        raise InputError(f"--start-index: expected indices >= 0, got {text!r}")
+    return sorted(set(index))
+
+
 def _on_off(text: str) -> tuple[bool, ...]:
     """--footstep-correction: a comma-separated list of on / off."""
     words = text.split(",")
@@ -152,6 +170,12 @@ def cmd_bench(args) -> int:
             f"--solvers: unknown solver {unknown[0]!r} (choose from {', '.join(BENCH_SOLVERS)})"
         )
     _ipopt_options(args.ipopt_option)
+    start_index = _start_index(args.start_index)
+    if start_index is not None and args.what != "peers":
+        raise InputError("--start-index is for peers only (the others take --starts)")
+    if start_index is not None and args.starts is not None:
+        raise InputError("--start-index and --starts: give one of them")
+    peer_starts = start_index or args.starts or 8
     if args.what == "stabiliser":
         if args.case is None:
             raise InputError("stabiliser needs --case CASE_DIR (a case folder with best.npz)")
@@ -177,7 +201,7 @@ def cmd_bench(args) -> int:
     if args.what == "peers":
         from jaxwalk.bench import check_polish_inputs
 
-        check_polish_inputs(Path(args.out) / "peers", args.starts or 8, solvers)
+        check_polish_inputs(Path(args.out) / "peers", peer_starts, solvers)
     out = out_folder(args.out)
     setup_jax(x64=args.what in ("search", "peers", "trip"))  # searches and certificates are float64
     if args.what == "dynamics":
@@ -212,7 +236,7 @@ def cmd_bench(args) -> int:
 
         bench_peers(
             config=args.config,
-            starts=args.starts or 8,
+            starts=peer_starts,
             out=out / "peers",
             solvers=solvers,
             max_time=args.max_time,
@@ -985,6 +1009,12 @@ def main(argv=None) -> int:
         type=int,
         default=None,
         help="starts (dynamics: 500; search: the sweep's n_starts; peers: 8)",
+    )
+    b.add_argument(
+        "--start-index",
+        default=None,
+        help="peers: the starts to solve by index instead of the first --starts, "
+        "comma-separated, ranges a-b inclusive (e.g. 0-23,126)",
     )
     b.add_argument("--via", type=int, default=48, help="dynamics: via points per start")
     b.add_argument(

@@ -304,6 +304,12 @@ def test_sweep_process_options_are_checked_before_anything_runs(capsys, tmp_path
         (["peers", "--ipopt-option", "tol"], "--ipopt-option: expected NAME=VALUE, got 'tol'"),
         (["peers", "--ipopt-option", "tol="], "--ipopt-option: expected NAME=VALUE"),
         (["peers", "--solvers", "ipopt-from-jaxwalk"], "jaxwalk_0.npz: missing; --solvers"),
+        (["peers", "--start-index", "3-x"], "--start-index: expected indices and ranges"),
+        (["peers", "--start-index", "-2"], "--start-index: expected indices and ranges"),
+        (["peers", "--start-index", "4", "--starts", "2"], "--start-index and --starts: give one"),
+        (["search", "--start-index", "4"], "--start-index is for peers only"),
+        (["peers", "--start-index", "2-3,7", "--solvers", "jaxwalk-from-slsqp"],
+         "slsqp_2.npz: missing; --solvers"),
         (["search", "--config", "nothere.toml"], "nothere.toml: no such sweep file"),
         (["search", "--against", "nothere.npz"], "nothere.npz: missing"),
         (["devices", "--devices", "1,0"], "--devices: expected device counts >= 1"),
@@ -319,6 +325,14 @@ def test_bench_options_are_checked_before_anything_runs(capsys, tmp_path, option
     out = tmp_path / "bench"
     assert message in run(capsys, "bench", *options, "--out", out)
     assert not out.exists()
+
+
+def test_start_index_lists_are_read_as_indices_and_inclusive_ranges():
+    from jaxwalk.bench import _ranges
+    from jaxwalk.cli import _start_index
+
+    assert _start_index("126, 0-2,7,1") == [0, 1, 2, 7, 126] and _start_index(None) is None
+    assert _ranges([0, 1, 2, 7, 126, 127]) == "0-2, 7, 126-127"
 
 
 def test_ipopt_options_are_read_as_ipopt_reads_them():

@@ -107,3 +107,20 @@ def test_peers_table_says_how_each_peer_ran_and_where_it_was_capped():
     assert f"| 0 | 6.45 J, certified, 10 it, 20 s | {capped} |" in md
     assert "| 1 | 7.45 J, certified, 11 it, 20 s | 7.45 J, certified, 11 it, 100 s |" in md
     assert "ipopt: 1 certified, 700 CPU s per certified start" in md
+    # starts given by index: the title names them and the rows follow them
+    res["starts"], res["start_indices"] = 2, [3, 126]
+    for r in res["solvers"].values():
+        r["starts"] = [dict(p, start=i) for p, i in zip(r["starts"], (3, 126))]
+    md = _peers_markdown(res)
+    assert "same 2 starts (3, 126) of `peers`" in md
+    assert "| 126 | 7.45 J, certified" in md and "| 0 |" not in md
+
+
+def test_peer_starts_by_index_are_the_first_starts_rows():
+    """`bench peers --start-index`: start i's guess is the one the first-K run (and the search)
+    gives start i, whichever other starts are listed with it."""
+    from jaxwalk.bench import peer_starts
+
+    _, first = peer_starts("sweeps/paper.toml", 3)
+    _, listed = peer_starts("sweeps/paper.toml", [2, 0])
+    np.testing.assert_array_equal(listed, first[[0, 2]])
