@@ -168,6 +168,11 @@ class Solver:
             step sent 12 of 16 starts to its second minimum instead of 5; 0.7 did that too
             (results/bench/penalty_growth). Runs whose run.json has no
             ``solver.violation_decrease`` used 0.9 (`LEGACY_VIOLATION_DECREASE`).
+        sqp_rounds: 0 (the default): the augmented Lagrangian's inner minimisations and
+            multiplier updates. R > 0: SQP steps instead (`solver.Settings.sqp_rounds`): every
+            step's QP solved by R rounds of multipliers, its multipliers kept, the penalty
+            starting at penalty_init and raised to 1 / (KKT residual). Opt-in: measured on
+            the paper case in the README ("SQP steps"), not the default.
     """
 
     max_evals: int = 1000
@@ -181,6 +186,7 @@ class Solver:
     penalty_init: float = 0.1
     model_tol: float = 1e-3
     violation_decrease: float = 0.9
+    sqp_rounds: int = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -469,6 +475,7 @@ _SOLVER_RULES: dict[str, Check] = {
     "penalty_init": _number(gt=0),
     "model_tol": _number(ge=0),
     "violation_decrease": _number(gt=0, lt=1),
+    "sqp_rounds": _integer(ge=0),
 }
 
 _CASE_RULES: dict[str, Check] = {

@@ -55,6 +55,7 @@ def settings_of(case: CaseConfig) -> S.Settings:
         penalty_init=c.penalty_init,
         model_tol=c.model_tol,
         violation_decrease=c.violation_decrease,
+        sqp_rounds=c.sqp_rounds,
         curvature_max=1e3,
         inner_pred=1e-6,
     )

@@ -155,6 +155,14 @@ class Settings(NamedTuple):
         bfgs_init: B starts as bfgs_init * I.
         curvature_max: BFGS pairs that would add more curvature than this are skipped.
         x_max: a start with max|x| beyond this has diverged (failed).
+        sqp_rounds: 0 (the default): the augmented Lagrangian above. With R > 0, SQP steps
+            (`sqp_step`): every step solves the linearised problem's QP by R rounds of the
+            method of multipliers on the model (each a `model_step`), the multipliers follow
+            the QP's at every step, and the penalty stays at penalty_init (> 0), which is then
+            the QP's and the merit's, until the KKT residual r (violation and stationarity) asks
+            for more: it is raised to 1 / r (at most penalty_max) after every step taken. The
+            certificate is tested after every step taken; max_inner, max_outer and the
+            penalty's growth rule do not apply.
     """
 
     max_evals: int = 400
@@ -180,6 +188,7 @@ class Settings(NamedTuple):
     bfgs_init: float = 1e-2
     curvature_max: float = 1e5
     x_max: float = 1e8
+    sqp_rounds: int = 0
 
 
 class Result(NamedTuple):
@@ -396,6 +405,26 @@ def model_step(model: Model, lin, b, lam_eq, lam_in, mu, nu, iters: int, tol: fl
     return p, pred
 
 
+def sqp_step(model: Model, lin, b, lam_eq, lam_in, mu, nu, s: Settings):
+    """The SQP step at lin: the QP  min phi(P + dP p) + p.B.p / 2 + nu |p|^2 / 2  subject to the
+    linearised rows  c_eq + J_eq p = 0,  c_in + J_in p <= 0,  by s.sqp_rounds rounds of the
+    method of multipliers from (lam_eq, lam_in) with the penalty mu (each round one
+    `model_step`, then v = v + mu (c + J p), clipped at 0 for the inequalities).
+
+    The last round's p minimises the model of psi(.; v, mu) exactly, for the multipliers v it
+    was computed with (at a QP solution they are its own: then p is the QP's step for any mu),
+    so its predicted decrease of that merit is >= 0. Returns (p, pred, v_eq, v_in): v, the
+    multipliers the merit of this step uses."""
+    v_eq, v_in = lam_eq, lam_in
+    p, pred = model_step(model, lin, b, v_eq, v_in, mu, nu, s.model_iters, s.model_tol)
+    for _ in range(s.sqp_rounds - 1):
+        _, de, di = model.jvp(lin, p)
+        v_eq = jnp.clip(v_eq + mu * (lin.c_eq + de), -s.multiplier_max, s.multiplier_max)
+        v_in = jnp.clip(v_in + mu * (lin.c_in + di), 0.0, s.multiplier_max)
+        p, pred = model_step(model, lin, b, v_eq, v_in, mu, nu, s.model_iters, s.model_tol)
+    return p, pred, v_eq, v_in
+
+
 def init(
     model: Model, x0, settings: Settings = Settings(), multipliers: tuple | None = None
 ) -> State:
@@ -504,6 +533,9 @@ def _step(model: Model, s: Settings, c: State) -> State:
     flat = c.pred <= inner_tol * s.inner_pred * jnp.maximum(1.0, jnp.abs(c.psi))
     small = (_inf(g) <= inner_tol) | flat | (k_inner >= s.max_inner)
     inner_done = (taken & small) | stalled
+    sqp = s.sqp_rounds > 0
+    if sqp:  # every step taken ends a (one-step) inner minimisation: test it, update lam
+        inner_done = taken
 
     # multiplier and penalty update (the new multipliers are the weights at x)
     lam_eq_new = jnp.clip(w_eq, -s.multiplier_max, s.multiplier_max)
@@ -513,6 +545,11 @@ def _step(model: Model, s: Settings, c: State) -> State:
     certified = (viol <= s.feas_tol) & (stat <= s.stat_tol) & (comp <= s.comp_tol)
     grow = (kkt > min(s.feas_tol, s.comp_tol)) & (kkt > s.violation_decrease * c.prev_kkt)
     mu_new = jnp.where(grow, jnp.minimum(mu * s.penalty_growth, s.penalty_max), mu)
+    if sqp:
+        # the penalty follows the KKT residual r as 1 / r (never falling): the QP's
+        # stabilisation 1 / mu vanishes as the point converges (Wright's stabilised SQP), and
+        # with it the linear rate a fixed penalty leaves the multipliers converging at
+        mu_new = jnp.maximum(mu, jnp.minimum(s.penalty_max, 1.0 / jnp.maximum(kkt, stat)))
     upd = inner_done & ~certified
     # at a certified point the new multipliers are the ones that certify it: keep them too
     lam_eq = jnp.where(inner_done, lam_eq_new, c.lam_eq)
@@ -528,9 +565,21 @@ def _step(model: Model, s: Settings, c: State) -> State:
         jnp.where(rho > 0.75, c.nu / 3.0, jnp.where(rho < 0.25, c.nu * 2.0, c.nu)),
         jnp.where(c.fresh, c.nu, c.nu * 4.0),
     )
-    nu = jnp.where(upd, jnp.maximum(nu, s.damping_init), nu)  # a new merit: start afresh
+    if not sqp:
+        nu = jnp.where(upd, jnp.maximum(nu, s.damping_init), nu)  # a new merit: start afresh
     nu = jnp.clip(nu, s.damping_min, s.damping_max).astype(dtype)
-    p, pred = model_step(model, lin, b, lam_eq, lam_in, mu, nu, s.model_iters, s.model_tol)
+    if sqp:
+        # the next step's QP from the multipliers just updated; its merit is psi(.; v, mu),
+        # which holds at x only now: psi and its gradient there again. A certified point
+        # keeps the multipliers that certified it.
+        p, pred, v_eq, v_in = sqp_step(model, lin, b, lam_eq, lam_in, mu, nu, s)
+        keep = certified & inner_done
+        lam_eq, lam_in = jnp.where(keep, lam_eq, v_eq), jnp.where(keep, lam_in, v_in)
+        psi, w_eq_v, w_in_v = merit(lin.f, lin.c_eq, lin.c_in, lam_eq, lam_in, mu)
+        g = model.vjp(lin, u, w_eq_v, w_in_v)
+        stalled_now = stalled  # nothing left to try at x: that start is done
+    else:
+        p, pred = model_step(model, lin, b, lam_eq, lam_in, mu, nu, s.model_iters, s.model_tol)
 
     n_outer = c.n_outer + jnp.where(upd, 1, 0)
     failed = c.failed | failed_now | diverged
@@ -558,7 +607,11 @@ def _step(model: Model, s: Settings, c: State) -> State:
         converged=c.converged | (certified & inner_done),
         failed=failed,
     )
-    done = nxt.converged | failed | (nxt.n_evals >= s.max_evals) | (nxt.n_outer >= s.max_outer)
+    done = nxt.converged | failed | (nxt.n_evals >= s.max_evals)
+    if sqp:
+        done = done | stalled_now
+    else:
+        done = done | (nxt.n_outer >= s.max_outer)
     return nxt._replace(done=done)
 
 

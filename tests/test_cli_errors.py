@@ -308,8 +308,10 @@ def test_sweep_process_options_are_checked_before_anything_runs(capsys, tmp_path
         (["peers", "--start-index", "-2"], "--start-index: expected indices and ranges"),
         (["peers", "--start-index", "4", "--starts", "2"], "--start-index and --starts: give one"),
         (["search", "--start-index", "4"], "--start-index is for peers only"),
-        (["peers", "--start-index", "2-3,7", "--solvers", "jaxwalk-from-slsqp"],
-         "slsqp_2.npz: missing; --solvers"),
+        (
+            ["peers", "--start-index", "2-3,7", "--solvers", "jaxwalk-from-slsqp"],
+            "slsqp_2.npz: missing; --solvers",
+        ),
         (["search", "--config", "nothere.toml"], "nothere.toml: no such sweep file"),
         (["search", "--against", "nothere.npz"], "nothere.npz: missing"),
         (["devices", "--devices", "1,0"], "--devices: expected device counts >= 1"),

@@ -510,3 +510,15 @@ def test_violation_decrease_is_the_case_setting_and_0_9_in_earlier_runs():
     assert CaseConfig.from_dict(d).solver.violation_decrease == 0.3
     del d["solver"]["violation_decrease"]
     assert CaseConfig.from_dict(d).solver.violation_decrease == 0.9
+
+
+def test_sqp_rounds_is_the_case_setting_and_off_in_earlier_runs():
+    """The opt-in SQP steps reach the solver from the case; a run.json without the key ran the
+    augmented Lagrangian (0), as the default does."""
+    assert search.settings_of(CaseConfig(name="x")).sqp_rounds == 0
+    mine = dataclasses.replace(SMALL, solver=dataclasses.replace(SMALL.solver, sqp_rounds=2))
+    assert search.settings_of(mine).sqp_rounds == 2
+    d = mine.to_dict()
+    assert CaseConfig.from_dict(d).solver.sqp_rounds == 2
+    del d["solver"]["sqp_rounds"]
+    assert CaseConfig.from_dict(d).solver.sqp_rounds == 0

@@ -290,7 +290,20 @@ def _solve_batch(prob: Problem, settings: Settings, dtype=F64) -> Result:
 @pytest.mark.parametrize("model_tol", [0.0, 1e-3], ids=["all_newton", "early_newton"])
 @pytest.mark.parametrize("prob", PROBLEMS + DEGENERATE, ids=[p.name for p in PROBLEMS + DEGENERATE])
 def test_known_optimum(prob: Problem, model_tol):
-    res = _solve_batch(prob, SETTINGS._replace(model_tol=model_tol))
+    _check_optimum(prob, _solve_batch(prob, SETTINGS._replace(model_tol=model_tol)))
+
+
+SQP = SETTINGS._replace(model_tol=1e-3, sqp_rounds=3, penalty_init=10.0)
+
+
+@pytest.mark.parametrize("prob", PROBLEMS + DEGENERATE, ids=[p.name for p in PROBLEMS + DEGENERATE])
+def test_sqp_steps_reach_the_known_optimum(prob: Problem):
+    """The opt-in SQP steps (`Settings.sqp_rounds`: the QP's multipliers at every step, a fixed
+    penalty) certify the same optima and multipliers, the degenerate ones included."""
+    _check_optimum(prob, _solve_batch(prob, SQP))
+
+
+def _check_optimum(prob: Problem, res: Result):
     n_starts = prob.x0s.shape[0]
     assert res.x.shape == prob.x0s.shape
     for i in range(n_starts):
