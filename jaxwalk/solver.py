@@ -162,7 +162,9 @@ class Settings(NamedTuple):
             the QP's and the merit's, until the KKT residual r (violation and stationarity) asks
             for more: it is raised to 1 / r (at most penalty_max) after every step taken. The
             certificate is tested after every step taken; max_inner, max_outer and the
-            penalty's growth rule do not apply.
+            penalty's growth rule do not apply, except that every max_inner steps taken the
+            penalty grows by penalty_growth where r did not fall below violation_decrease
+            times its value at the last such check.
     """
 
     max_evals: int = 400
@@ -548,8 +550,16 @@ def _step(model: Model, s: Settings, c: State) -> State:
     if sqp:
         # the penalty follows the KKT residual r as 1 / r (never falling): the QP's
         # stabilisation 1 / mu vanishes as the point converges (Wright's stabilised SQP), and
-        # with it the linear rate a fixed penalty leaves the multipliers converging at
-        mu_new = jnp.maximum(mu, jnp.minimum(s.penalty_max, 1.0 / jnp.maximum(kkt, stat)))
+        # with it the linear rate a fixed penalty leaves the multipliers converging at. Where
+        # r stalls (measured on the paper case: 6 of 64 starts crawled for 800 steps at
+        # r ~ 0.1 with mu ~ 50), every max_inner steps taken the penalty grows as the
+        # augmented Lagrangian's does unless r fell below violation_decrease times its value
+        # at the last such check (kept in prev_kkt)
+        r = jnp.maximum(kkt, stat)
+        window = k_inner >= s.max_inner
+        stuck = window & (r > min(s.feas_tol, s.comp_tol)) & (r > s.violation_decrease * c.prev_kkt)
+        mu_new = jnp.where(stuck, jnp.minimum(mu * s.penalty_growth, s.penalty_max), mu)
+        mu_new = jnp.maximum(mu_new, jnp.minimum(s.penalty_max, 1.0 / r))
     upd = inner_done & ~certified
     # at a certified point the new multipliers are the ones that certify it: keep them too
     lam_eq = jnp.where(inner_done, lam_eq_new, c.lam_eq)
@@ -594,13 +604,13 @@ def _step(model: Model, s: Settings, c: State) -> State:
         lam_eq=lam_eq,
         lam_in=lam_in,
         mu=mu,
-        prev_kkt=jnp.where(upd, kkt, c.prev_kkt),
+        prev_kkt=jnp.where(upd & window, r, c.prev_kkt) if sqp else jnp.where(upd, kkt, c.prev_kkt),
         b=b,
         nu=nu,
         n_evals=c.n_evals + 1,
         n_outer=n_outer,
         n_inner=c.n_inner + jnp.where(taken, 1, 0),
-        k_inner=jnp.where(upd, 0, k_inner),
+        k_inner=jnp.where(upd & window, 0, k_inner) if sqp else jnp.where(upd, 0, k_inner),
         viol=jnp.where(inner_done, viol, c.viol),
         stat=jnp.where(inner_done, stat, c.stat),
         comp=jnp.where(inner_done, comp, c.comp),
