@@ -777,9 +777,9 @@ def nlp_hessian(problem: Problem):
         s = state(x)
         grad = jax.grad(lagrangian)
         eye = jnp.broadcast_to(jnp.eye(36, dtype=x.dtype)[:, None, :], (36,) + s.shape)
-        cols = jax.vmap(
-            lambda t: jax.jvp(lambda s: grad(s, sigma, lam_eq, lam_in), (s,), (t,))[1]
-        )(eye)  # (36 d, K, 36 e): H_k[e, d]
+        cols = jax.vmap(lambda t: jax.jvp(lambda s: grad(s, sigma, lam_eq, lam_in), (s,), (t,))[1])(
+            eye
+        )  # (36 d, K, 36 e): H_k[e, d]
         return jnp.einsum("kdn,dke,kem->nm", s_of_x, cols, s_of_x)
 
     return hess

@@ -111,7 +111,8 @@ class SummaryRecord(TypedDict):
     warm_start: NotRequired[dict[str, Any]]
     n_failed: NotRequired[int]
     n_stopped_on_test: NotRequired[int]
-    n_stopped_on_budget: NotRequired[int]
+    n_stopped_on_budget: NotRequired[int]  # linearisations or multiplier updates ran out
+    n_stalled: NotRequired[int]  # no step left before either (SQP steps only; `stop_counts`)
     certificate_of_best: NotRequired[dict[str, Number]]
     ik_solved: NotRequired[int]
     constraint_margins: NotRequired[dict[str, MarginRecord]]
@@ -127,6 +128,30 @@ class RunRecord(TypedDict):
     timing: TimingRecord
     summary: SummaryRecord
     machine: NotRequired[dict[str, Any]]
+
+
+def stop_counts(solutions: dict, solver: dict) -> dict[str, int]:
+    """How the starts of a search stopped, from `solutions.npz`'s arrays (``stopped_on_test``,
+    ``failed``, ``evaluations``, ``outer``) and the case's ``solver`` settings: on the solver's
+    certificate test, on a budget (``max_evals`` linearisations, or ``max_outer`` multiplier
+    updates under the augmented Lagrangian), stalled (SQP steps: no step left at the point,
+    the damping at its cap or no predicted decrease, before either budget), or failed. The four
+    counts add up to the number of starts."""
+    import numpy as np
+
+    test = np.asarray(solutions["stopped_on_test"], dtype=bool)
+    failed = np.asarray(solutions["failed"], dtype=bool)
+    evals, outer = np.asarray(solutions["evaluations"]), np.asarray(solutions["outer"])
+    budget = evals >= solver["max_evals"]
+    if not solver.get("sqp_rounds", 0):  # the SQP steps do not use max_outer
+        budget |= outer >= solver["max_outer"]
+    rest = ~test & ~failed
+    return {
+        "n_stopped_on_test": int(test.sum()),
+        "n_stopped_on_budget": int((rest & budget).sum()),
+        "n_stalled": int((rest & ~budget).sum()),
+        "n_failed": int(failed.sum()),
+    }
 
 
 # ---- sweep.json -----------------------------------------------------------------------------

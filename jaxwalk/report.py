@@ -439,14 +439,25 @@ def _rate(k: Any, n: Any) -> str:
     return f"{100.0 * k / n:.1f} %" if isinstance(n, (int, float)) and n else "-"
 
 
-def _stopped(summary: dict) -> str | None:
-    """How the starts ended: on the solver's own certificate test, on the budget, or failed."""
-    test, budget = _get(summary, "n_stopped_on_test"), _get(summary, "n_stopped_on_budget")
+def _stopped(summary: dict, solutions: Mapping[str, np.ndarray], cfg: dict) -> str | None:
+    """How the starts ended: on the solver's own certificate test, on a budget, stalled, or
+    failed (`records.stop_counts`, from the solutions where they hold the counters: a run.json
+    written before ``n_stalled`` counted stalled starts as on the budget)."""
+    keys = ("stopped_on_test", "failed", "evaluations", "outer")
+    solver = _get(cfg, "solver", {})
+    if all(k in solutions for k in keys) and {"max_evals", "max_outer"} <= set(solver):
+        counts = records.stop_counts(solutions, solver)
+    else:
+        names = ("n_stopped_on_test", "n_stopped_on_budget", "n_stalled", "n_failed")
+        counts = {k: _get(summary, k, 0 if k in names[2:] else None) for k in names}
+    test, budget = counts["n_stopped_on_test"], counts["n_stopped_on_budget"]
     if test is None or budget is None:
         return None
+    stalled = counts["n_stalled"]
     return (
-        f"{test} on the solver's test, {budget} on the evaluation budget, "
-        f"{_get(summary, 'n_failed', 0)} failed"
+        f"{test} on the solver's test, {budget} on the budget"
+        + (f", {stalled} stalled (no step left)" if stalled else "")
+        + f", {counts['n_failed']} failed"
     )
 
 
@@ -578,7 +589,7 @@ def _overview_section(run, solutions, cost: np.ndarray, ok: np.ndarray) -> list[
                 "converged (certified local minima)",
                 f"{n_conv} / {n_starts} ({_rate(n_conv, n_starts)})",
             ),
-            ("how the starts stopped", _stopped(summary)),
+            ("how the starts stopped", _stopped(summary, solutions, cfg)),
             ("KKT certificate of the reported start", _certificate(summary, cfg)),
             ("capture-point controller", baseline_cell),
             ("largest constraint violation of the best", _fmt(best_viol, "{:.2e}")),

@@ -1055,9 +1055,15 @@ def _summary(
                 else None
             ),
         },
-        "n_failed": int(r.failed.sum()),
-        "n_stopped_on_test": int(r.stopped_on_test.sum()),
-        "n_stopped_on_budget": int((~r.stopped_on_test & ~r.failed).sum()),
+        **records.stop_counts(
+            {
+                "stopped_on_test": r.stopped_on_test,
+                "failed": r.failed,
+                "evaluations": r.solver.n_evals,
+                "outer": r.solver.n_outer,
+            },
+            case.to_dict()["solver"],
+        ),
         "certificate_of_best": {
             k: float(np.asarray(getattr(r.certificate, k))[pick])
             for k in ("stationarity", "complementarity", "max_violation", "s_d", "s_c")

@@ -149,3 +149,30 @@ def test_every_committed_record_is_read_by_its_schema(name, reader):
     assert found, f"no {name} under results/"
     for path in found:
         reader(path.parent)
+
+
+# one start of each kind: certified, failed, out of linearisations, out of multiplier updates,
+# stalled before both (no step left)
+STOPS = {
+    "stopped_on_test": np.array([True, False, False, False, False]),
+    "failed": np.array([False, True, False, False, False]),
+    "evaluations": np.array([300, 5, 1000, 700, 400]),
+    "outer": np.array([20, 1, 30, 60, 250]),
+}
+
+
+def test_stop_counts_tell_a_stall_from_a_budget():
+    al = {"max_evals": 1000, "max_outer": 60, "sqp_rounds": 0}
+    sqp = {**al, "sqp_rounds": 2}  # no max_outer under SQP steps: start 3 stalled
+    assert records.stop_counts(STOPS, al) == {
+        "n_stopped_on_test": 1,
+        "n_stopped_on_budget": 3,  # under the AL start 4 (250 updates) ran past max_outer
+        "n_stalled": 0,
+        "n_failed": 1,
+    }
+    assert records.stop_counts(STOPS, sqp) == {
+        "n_stopped_on_test": 1,
+        "n_stopped_on_budget": 1,
+        "n_stalled": 2,
+        "n_failed": 1,
+    }

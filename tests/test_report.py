@@ -269,3 +269,26 @@ def test_equality_groups_match_the_problem():
     from jaxwalk import problem
 
     assert report.EQUALITY_GROUPS == problem.EQ_GROUPS
+
+
+def test_stalled_starts_are_not_counted_on_the_budget():
+    # 4 starts: certified, out of linearisations, and two stalled under SQP steps; run.json's
+    # own counts are those of a run before n_stalled (all three "on the budget"): the summary
+    # goes by the solutions' counters
+    solver = {**CaseConfig("case").to_dict()["solver"], "max_evals": 1000, "sqp_rounds": 2}
+    run = run_record(config={"solver": solver}, summary={"n_converged": 1})
+    run["summary"].update(n_stopped_on_test=1, n_stopped_on_budget=3, n_failed=0)
+    sol = {
+        "cost": np.array([5.0, 7.0, 8.0, 9.0]),
+        "converged": np.array([True, False, False, False]),
+        "stopped_on_test": np.array([True, False, False, False]),
+        "failed": np.zeros(4, bool),
+        "evaluations": np.array([200, 1000, 400, 737]),
+        "outer": np.array([150, 700, 300, 485]),
+    }
+    text = report.summary_markdown(run, sol)
+    line = "1 on the solver's test, 1 on the budget, 2 stalled (no step left), 0 failed"
+    assert line in text
+    # without the counters the summary's own counts stand
+    old = {k: sol[k] for k in ("cost", "converged")}
+    assert "1 on the solver's test, 3 on the budget, 0 failed" in report.summary_markdown(run, old)

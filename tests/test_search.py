@@ -61,7 +61,9 @@ def test_small_search_reaches_feasible_points_and_certifies_by_the_rule(small_ru
             np.nanmin(np.where(conv, sol["cost"], np.nan))
         )
     s = run["summary"]
-    assert s["n_stopped_on_test"] + s["n_stopped_on_budget"] + s["n_failed"] == SMALL.n_starts
+    counts = ("n_stopped_on_test", "n_stopped_on_budget", "n_stalled", "n_failed")
+    assert sum(s[k] for k in counts) == SMALL.n_starts
+    assert {k: s[k] for k in counts} == records.stop_counts(sol, run["config"]["solver"])
     # every group holds at the via points for the reported start
     for g, m in run["summary"]["constraint_margins"].items():
         assert m["max_violation"] <= 1e-3, g
