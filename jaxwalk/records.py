@@ -20,6 +20,8 @@ import typing
 from pathlib import Path
 from typing import Any, NotRequired, TypedDict
 
+import numpy as np
+
 from jaxwalk import io
 from jaxwalk.io import InputError
 
@@ -137,8 +139,6 @@ def stop_counts(solutions: dict, solver: dict) -> dict[str, int]:
     updates under the augmented Lagrangian), stalled (SQP steps: no step left at the point,
     the damping at its cap or no predicted decrease, before either budget), or failed. The four
     counts add up to the number of starts."""
-    import numpy as np
-
     test = np.asarray(solutions["stopped_on_test"], dtype=bool)
     failed = np.asarray(solutions["failed"], dtype=bool)
     evals, outer = np.asarray(solutions["evaluations"]), np.asarray(solutions["outer"])

@@ -448,8 +448,8 @@ def _stopped(summary: dict, solutions: Mapping[str, np.ndarray], cfg: dict) -> s
     if all(k in solutions for k in keys) and {"max_evals", "max_outer"} <= set(solver):
         counts = records.stop_counts(solutions, solver)
     else:
-        names = ("n_stopped_on_test", "n_stopped_on_budget", "n_stalled", "n_failed")
-        counts = {k: _get(summary, k, 0 if k in names[2:] else None) for k in names}
+        counts = {k: _get(summary, k) for k in ("n_stopped_on_test", "n_stopped_on_budget")}
+        counts |= {k: _get(summary, k, 0) for k in ("n_stalled", "n_failed")}
     test, budget = counts["n_stopped_on_test"], counts["n_stopped_on_budget"]
     if test is None or budget is None:
         return None
