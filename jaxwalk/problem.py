@@ -876,6 +876,7 @@ def _layout(problem: Problem):
     # full control points (12 * Np) -> free parameters: ctrl = T x with T a signed selection
     t = np.stack([np.asarray(problem.ctrl_linear(e)).reshape(-1) for e in np.eye(nf)], -1)
     selection = _signed_selection(t)
+    gram = _gram_structure(offset, width, samples, n_via, n_rows)
     return {
         "n_rows": n_rows,
         "eq_pos": eq_pos,
@@ -886,7 +887,54 @@ def _layout(problem: Problem):
         "local": local.transpose(1, 0, 2),  # (K, 3, 4)
         "spans": spans,
         "seg": seg,
+        "gram": gram,
         **selection,
+    }
+
+
+# The structure of `group_blocks`' rows that the Gram matrix of `nlp_model` skips the zeros of:
+# a box group's rows are [s - hi, lo - s] of one state block s (q: components 0-11, qd: 12-23),
+# so each row has one non-zero derivative; a paired group's rows are [v - hi, lo - v], the second
+# half the exact negation of the first (the same J^T J, weighted by the sum of the two weights).
+BOX_GROUPS = {"joint_angle": 0, "joint_speed": 12}
+PAIRED_GROUPS = ("joint_torque",)
+
+
+def _gram_structure(offset, width, samples, n_via, n_rows) -> dict:
+    """Index maps of the structured Gram matrix (`nlp_model.gram`), padded (K, R) columns:
+
+    main (M,), partner (M,): the rows formed at every via point, and the column whose weight adds
+        to each (a paired row's negated copy; n_rows, a zero weight, where there is none);
+    box [(cols (12,), comps (12,))]: rows with one non-zero derivative, at state component comps;
+    sparse [(samples (S,), cols (C,))]: groups enforced at a few via points only (the swing pose
+        and velocity: one of 48 in a periodic step), formed there alone.
+    The 12 powers (the last 12 columns) are main rows. Tested against the dense J^T D J."""
+    main, partner, box, sparse = [], [], [], {}
+    for g in GROUPS:
+        cols, smp = offset[g] + np.arange(width[g]), samples[g]
+        if len(smp) == 0:  # enforced nowhere: zero weights
+            continue
+        if g in BOX_GROUPS:
+            half = width[g] // 2
+            comps = BOX_GROUPS[g] + np.arange(half)
+            box += [(cols[:half], comps), (cols[half:], comps)]
+        elif g in PAIRED_GROUPS:
+            half = width[g] // 2
+            main += list(cols[:half])
+            partner += list(cols[half:])
+        elif 4 * len(smp) < n_via:
+            key = tuple(int(k) for k in smp)
+            sparse[key] = sparse.get(key, []) + list(cols)
+        else:
+            main += list(cols)
+            partner += [n_rows] * len(cols)
+    power = n_rows - 12 + np.arange(12)
+    main, partner = np.r_[main, power].astype(int), np.r_[partner, [n_rows] * 12].astype(int)
+    return {
+        "main": main,
+        "partner": partner,
+        "box": box,
+        "sparse": [(np.array(k), np.array(c)) for k, c in sparse.items()],
     }
 
 
@@ -998,8 +1046,25 @@ def nlp_model(problem: Problem):
         return free_of(to_ctrl(c).reshape(-1))
 
     def gram(lin, d_cost, d_eq, d_in):
-        d = pad(d_cost, d_eq, d_in)
-        hs = jnp.einsum("kra,kr,krb->kab", lin.jac, d, lin.jac)  # (K, 36, 36)
+        return assemble(state_gram(lin.jac, pad(d_cost, d_eq, d_in)))
+
+    structure = lay["gram"]
+
+    def state_gram(jac, d):  # J^T diag(d) J per via point (K, 36, 36), the known zeros skipped
+        d = jnp.concatenate([d, jnp.zeros((n_via, 1), d.dtype)], 1)  # column R: a zero weight
+        main = jac[:, structure["main"], :]
+        w = d[:, structure["main"]] + d[:, structure["partner"]]
+        hs = jnp.einsum("kra,kr,krb->kab", main, w, main)
+        diag = jnp.zeros((n_via, 36), d.dtype)
+        for cols, comps in structure["box"]:
+            diag = diag.at[:, comps].add(d[:, cols] * jac[:, cols, comps] ** 2)
+        hs = hs + diag[:, :, None] * jnp.eye(36, dtype=d.dtype)[None]
+        for smp, cols in structure["sparse"]:
+            part = jac[smp][:, cols, :]
+            hs = hs.at[smp].add(jnp.einsum("kra,kr,krb->kab", part, d[smp][:, cols], part))
+        return hs
+
+    def assemble(hs):  # T^T (sum over via points of L_k^T hs_k L_k) T, (n, n)
         bl = local_basis(hs.dtype)
         # the local 48 x 48 block of every via point, L^T hs L with L = kron(bl_k, I_12); as
         # broadcast products (contractions over 3 are too small for matrix multiplication)
@@ -1010,9 +1075,12 @@ def nlp_model(problem: Problem):
         # 0/1 matrix would be one matrix multiplication over all lanes, whose rounding differs
         # with a lane's position in it (measured: 6e-11 in the Gram matrix, then other iterates)
         per_seg = jnp.stack([loc[a:b].sum(0) for a, b in lay["spans"]])
-        full = 0.0
-        for i in range(n_seg):  # segment i spans control points i .. i + 3
-            full = full + jnp.pad(per_seg[i], ((0, 0), (i, npc - 4 - i), (0, 0), (i, npc - 4 - i)))
+        # segment i spans control points i .. i + 3: added in place, the same sums in the same
+        # order as padding every block to the full matrix and adding those (0.17 ms per lane up
+        # to here on the paper layout, against 0.39 ms so)
+        full = jnp.zeros((12, npc, 12, npc), hs.dtype)
+        for i in range(n_seg):
+            full = full.at[:, i : i + 4, :, i : i + 4].add(per_seg[i])
         rows = free_of(full.reshape(12 * npc, 12 * npc))  # T^T full, (n, 12 Np)
         return free_of(rows.T).T  # T^T full T
 

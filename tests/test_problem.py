@@ -245,7 +245,7 @@ def test_structured_model_matches_dense(nlp_problem):
 
     def products(x, w_eq, w_in, s, g_eq, g_in):
         lin = model.linearize(x)
-        _, d1, _ = model.phi(lin.power)
+        _, d1, d2 = model.phi(lin.power)
         dp, de, di = model.jvp(lin, s)
         zero = jnp.zeros_like(lin.power)
         return {  # grad f = dP^T phi'(P): the cost's part of the products
@@ -254,6 +254,9 @@ def test_structured_model_matches_dense(nlp_problem):
             "jvp_in": di,
             "jvp_f": jnp.sum(d1 * dp),
             "gram": model.gram(lin, zero, g_eq, g_in),
+            # the cost's part: G s = dP^T diag(phi'') dP s, against the products checked here
+            "gram_cost": model.gram(lin, d2, 0.0 * g_eq, 0.0 * g_in) @ s,
+            "gram_cost_ref": model.vjp(lin, d2 * dp, 0.0 * w_eq, 0.0 * w_in),
         }
 
     out = op_by_op(products)(x, w_eq, w_in, s, g_eq, g_in)
@@ -272,5 +275,7 @@ def test_structured_model_matches_dense(nlp_problem):
         "jvp_f": a_f @ np.abs(s),
         "gram": a_eq.T @ (g_eq[:, None] * a_eq) + a_in.T @ (g_in[:, None] * a_in),
     }
+    cost, cost_ref = (np.asarray(out.pop(k)) for k in ("gram_cost", "gram_cost_ref"))
+    np.testing.assert_allclose(cost, cost_ref, rtol=0, atol=1e-12 * np.abs(cost_ref).max())
     for k, mine in out.items():
         np.testing.assert_array_less(np.abs(np.asarray(mine) - ref[k]), 1e-12 * size[k] + 1e-300)
