@@ -232,8 +232,11 @@ def test_structured_model_matches_dense(nlp_problem):
     """nlp_model's products (formed in state space: local B-spline weights, the control points'
     signed selection, per-segment sums) equal the products of the dense Jacobian J (n columns)
     that `certify` uses (`problem.nlp_jacobian`, itself checked against forward mode and finite
-    differences above). The fixed step with both ends free has the one non-contiguous row
-    layout, the swing pose at t = 0 and t_f; given_end's layout is contiguous, as the paper's."""
+    differences above). The Gram matrix skips the rows' known zeros (`problem._gram_structure`:
+    box rows, paired torque rows, swing rows at their own via points), so a wrong structure
+    shows here; its cost part is checked as G s against the products checked here. The fixed
+    step with both ends free has the one non-contiguous row layout, the swing pose at t = 0 and
+    t_f; given_end's layout is contiguous, as the paper's."""
     x = _random_points(nlp_problem, 1, seed=3)[0]
     model = P.nlp_model(nlp_problem)
     _, _, _, grad_f, j_eq, j_in = (np.asarray(a) for a in dense_jacobian(nlp_problem)(x))
