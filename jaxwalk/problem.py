@@ -968,7 +968,7 @@ def nlp_model(problem: Problem):
     cost as the smoothed positive part (phi) of the via-point powers, and every product formed
     in the 36-dimensional state space of each via point: the rows of one via point touch only 4
     of the Np control points of every joint, so the 108 x 108 Gram matrix is assembled from
-    48 x 48 local blocks."""
+    48 x 48 local blocks, each from the rows that are not known zeros (`_gram_structure`)."""
     from jaxwalk.solver import Model
 
     lay = _model_layout(problem)
