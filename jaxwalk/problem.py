@@ -979,6 +979,7 @@ def nlp_model(problem: Problem):
 
     seg, n_seg = lay["seg"], npc - 3
     window = seg[:, None] + np.arange(4)[None, :]  # (K, 4) control points of each via point
+    structure = lay["gram"]  # which rows the Gram matrix forms, and how (`_gram_structure`)
 
     # Every product with a constant of the layout is written as gathers and elementwise sums
     # of a fixed number of terms, never as a matrix product: under vmap the lanes of a product
@@ -1048,8 +1049,6 @@ def nlp_model(problem: Problem):
     def gram(lin, d_cost, d_eq, d_in):
         return assemble(state_gram(lin.jac, pad(d_cost, d_eq, d_in)))
 
-    structure = lay["gram"]
-
     def state_gram(jac, d):  # J^T diag(d) J per via point (K, 36, 36), the known zeros skipped
         d = jnp.concatenate([d, jnp.zeros((n_via, 1), d.dtype)], 1)  # column R: a zero weight
         main = jac[:, structure["main"], :]
@@ -1058,7 +1057,7 @@ def nlp_model(problem: Problem):
         diag = jnp.zeros((n_via, 36), d.dtype)
         for cols, comps in structure["box"]:
             diag = diag.at[:, comps].add(d[:, cols] * jac[:, cols, comps] ** 2)
-        hs = hs + diag[:, :, None] * jnp.eye(36, dtype=d.dtype)[None]
+        hs = hs.at[:, np.arange(36), np.arange(36)].add(diag)
         for smp, cols in structure["sparse"]:
             part = jac[smp][:, cols, :]
             hs = hs.at[smp].add(jnp.einsum("kra,kr,krb->kab", part, d[smp][:, cols], part))
