@@ -296,6 +296,7 @@ def cmd_bench(args) -> int:
         against=args.against,
         pool=pools[0],
         model_tol=tols[0] if tols else None,
+        sqp_endgame=args.sqp_endgame,
     )
     return 0
 
@@ -1102,6 +1103,14 @@ def main(argv=None) -> int:
         default=None,
         help="search: the solver's model_tol in place of the case's; newton: the values to "
         "compare, comma-separated (default 0,0.001)",
+    )
+    b.add_argument(
+        "--sqp-endgame",
+        type=int,
+        default=None,
+        metavar="R",
+        help="search: the solver's sqp_endgame in place of the case's (R > 0: SQP steps of R "
+        "rounds once a start is feasible; 0: off)",
     )
     b.add_argument(
         "--devices",
