@@ -174,9 +174,10 @@ class Solver:
             starting at penalty_init and raised to 1 / (KKT residual). Opt-in: measured on
             the paper case in the README ("SQP steps"), not the default.
         sqp_endgame: 0 (the default): off. R > 0 (with sqp_rounds 0): the augmented
-            Lagrangian until the first multiplier update that finds a start feasible, then
-            SQP steps of R rounds (`solver.Settings.sqp_endgame`). Opt-in: measured in the
-            README ("An SQP endgame").
+            Lagrangian until the first multiplier update that finds a start feasible with a
+            penalty of at least endgame_penalty, then SQP steps of R rounds
+            (`solver.Settings.sqp_endgame`). Opt-in: measured in the README ("An SQP
+            endgame").
     """
 
     max_evals: int = 1000
@@ -192,6 +193,7 @@ class Solver:
     violation_decrease: float = 0.9
     sqp_rounds: int = 0
     sqp_endgame: int = 0
+    endgame_penalty: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -482,6 +484,7 @@ _SOLVER_RULES: dict[str, Check] = {
     "violation_decrease": _number(gt=0, lt=1),
     "sqp_rounds": _integer(ge=0),
     "sqp_endgame": _integer(ge=0),
+    "endgame_penalty": _number(ge=0),
 }
 
 _CASE_RULES: dict[str, Check] = {

@@ -167,7 +167,8 @@ class Settings(NamedTuple):
             times its value at the last such check.
         sqp_endgame: 0 (the default): off. With R > 0 (and sqp_rounds 0), a start runs the
             augmented Lagrangian until the first multiplier update at which it is feasible
-            (violation <= feas_tol), and SQP steps of R rounds from there on (the endgame:
+            (violation <= feas_tol) with a penalty of at least endgame_penalty, and SQP steps
+            of R rounds from there on (the endgame:
             `sqp_rounds`' rules, from the multipliers and penalty it has then). The augmented
             Lagrangian's path, which decides the minimum a start reaches, is kept; its slow
             part, the last inner minimisations at a large penalty that polish a feasible point
@@ -200,6 +201,7 @@ class Settings(NamedTuple):
     x_max: float = 1e8
     sqp_rounds: int = 0
     sqp_endgame: int = 0
+    endgame_penalty: float = 0.0
 
 
 class Result(NamedTuple):
@@ -607,9 +609,10 @@ def _step(model: Model, s: Settings, c: State) -> State:
         g = model.vjp(lin, u, w_eq_v, w_in_v)
         stalled_now = stalled  # nothing left to try at x: that start is done
     elif hyb:
-        # the endgame begins at the first update that finds the start feasible; from the
+        # the endgame begins at the first update that finds the start feasible at a penalty
+        # of at least endgame_penalty (after the update's growth); from the
         # next step on it takes SQP steps (as above), the augmented Lagrangian's steps before
-        eg_next = eg | (upd & (viol <= s.feas_tol))
+        eg_next = eg | (upd & (viol <= s.feas_tol) & (mu >= s.endgame_penalty))
 
         def al_step(_):
             p, pred = model_step(model, lin, b, lam_eq, lam_in, mu, nu, s.model_iters, s.model_tol)
