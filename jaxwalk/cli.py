@@ -296,8 +296,6 @@ def cmd_bench(args) -> int:
         against=args.against,
         pool=pools[0],
         model_tol=tols[0] if tols else None,
-        sqp_endgame=args.sqp_endgame,
-        endgame_penalty=args.endgame_penalty,
     )
     return 0
 
@@ -1104,22 +1102,6 @@ def main(argv=None) -> int:
         default=None,
         help="search: the solver's model_tol in place of the case's; newton: the values to "
         "compare, comma-separated (default 0,0.001)",
-    )
-    b.add_argument(
-        "--sqp-endgame",
-        type=int,
-        default=None,
-        metavar="R",
-        help="search: the solver's sqp_endgame in place of the case's (R > 0: SQP steps of R "
-        "rounds once a start is feasible; 0: off)",
-    )
-    b.add_argument(
-        "--endgame-penalty",
-        type=float,
-        default=None,
-        metavar="MU",
-        help="search: the solver's endgame_penalty in place of the case's (the endgame waits "
-        "for a penalty of at least MU)",
     )
     b.add_argument(
         "--devices",

@@ -173,11 +173,6 @@ class Solver:
             step's QP solved by R rounds of multipliers, its multipliers kept, the penalty
             starting at penalty_init and raised to 1 / (KKT residual). Opt-in: measured on
             the paper case in the README ("SQP steps"), not the default.
-        sqp_endgame: 0 (the default): off. R > 0 (with sqp_rounds 0): the augmented
-            Lagrangian until the first multiplier update that finds a start feasible with a
-            penalty of at least endgame_penalty, then SQP steps of R rounds
-            (`solver.Settings.sqp_endgame`). Opt-in: measured in the README ("An SQP
-            endgame").
     """
 
     max_evals: int = 1000
@@ -192,8 +187,6 @@ class Solver:
     model_tol: float = 1e-3
     violation_decrease: float = 0.9
     sqp_rounds: int = 0
-    sqp_endgame: int = 0
-    endgame_penalty: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -483,8 +476,6 @@ _SOLVER_RULES: dict[str, Check] = {
     "model_tol": _number(ge=0),
     "violation_decrease": _number(gt=0, lt=1),
     "sqp_rounds": _integer(ge=0),
-    "sqp_endgame": _integer(ge=0),
-    "endgame_penalty": _number(ge=0),
 }
 
 _CASE_RULES: dict[str, Check] = {
@@ -599,14 +590,7 @@ def _build(name: str, settings: Mapping[str, Any]) -> CaseConfig:
 
 
 def _check_case(case: CaseConfig, given: set[str], where: str) -> CaseConfig:
-    """What one key's rule cannot see: boundary states belong to fixed-configuration steps; an
-    SQP endgame belongs to the augmented Lagrangian (SQP steps throughout have none)."""
-    if case.solver.sqp_endgame and case.solver.sqp_rounds:
-        raise ConfigError(
-            f"{where}: keys 'solver.sqp_endgame' and 'solver.sqp_rounds' exclude each other: "
-            "the endgame switches the augmented Lagrangian to SQP steps, which sqp_rounds "
-            "takes throughout; set one of them to 0"
-        )
+    """What one key's rule cannot see: boundary states belong to fixed-configuration steps."""
     if case.periodic:
         for b in ("start_state", "end_state"):
             if b in given:

@@ -136,9 +136,8 @@ def stop_counts(solutions: dict, solver: dict) -> dict[str, int]:
     """How the starts of a search stopped, from `solutions.npz`'s arrays (``stopped_on_test``,
     ``failed``, ``evaluations``, ``outer``) and the case's ``solver`` settings: on the solver's
     certificate test, on a budget (``max_evals`` linearisations, or ``max_outer`` multiplier
-    updates under the augmented Lagrangian, which an SQP endgame's steps do not count),
-    stalled (SQP steps or an SQP endgame: no step left at the point, the damping at its cap or
-    no predicted decrease, before either budget), or failed. The four
+    updates under the augmented Lagrangian), stalled (SQP steps: no step left at the point,
+    the damping at its cap or no predicted decrease, before either budget), or failed. The four
     counts add up to the number of starts."""
     test = np.asarray(solutions["stopped_on_test"], dtype=bool)
     failed = np.asarray(solutions["failed"], dtype=bool)

@@ -56,8 +56,6 @@ def settings_of(case: CaseConfig) -> S.Settings:
         model_tol=c.model_tol,
         violation_decrease=c.violation_decrease,
         sqp_rounds=c.sqp_rounds,
-        sqp_endgame=c.sqp_endgame,
-        endgame_penalty=c.endgame_penalty,
         curvature_max=1e3,
         inner_pred=1e-6,
     )
@@ -1224,16 +1222,13 @@ def bench_search(
     against=None,
     pool=POOL,
     model_tol=None,
-    sqp_endgame=None,
-    endgame_penalty=None,
 ) -> dict:
     """Time a global search of a sweep's first case (its first `starts` starts) and tabulate every
     start: exact cost, certified or not, evaluations, stationarity. `against`: a solutions.npz of
     an earlier search of the same case and seed (another solver, another budget), whose first
     `starts` starts are the same starts (start i is drawn from the seed and i alone), shown side
-    by side. `model_tol`, `sqp_endgame`, `endgame_penalty`: the solver's settings in place of
-    the case's. Writes
-    `out` (JSON) and a markdown table next to it."""
+    by side. `model_tol`: the solver's `model_tol` in place of the case's. Writes `out`
+    (JSON) and a markdown table next to it."""
     from jaxwalk.config import load_sweep
 
     case = load_sweep(config, starts=starts)[0]
@@ -1241,18 +1236,6 @@ def bench_search(
     if model_tol is not None:
         case = dataclasses.replace(
             case, solver=dataclasses.replace(case.solver, model_tol=float(model_tol))
-        )
-    if sqp_endgame is not None:
-        if sqp_endgame < 0:
-            raise io.InputError(f"--sqp-endgame: expected a whole number >= 0, got {sqp_endgame}")
-        case = dataclasses.replace(
-            case, solver=dataclasses.replace(case.solver, sqp_endgame=int(sqp_endgame))
-        )
-    if endgame_penalty is not None:
-        if not endgame_penalty >= 0:
-            raise io.InputError(f"--endgame-penalty: expected a number >= 0, got {endgame_penalty}")
-        case = dataclasses.replace(
-            case, solver=dataclasses.replace(case.solver, endgame_penalty=float(endgame_penalty))
         )
     problem = prepare(case, config)
     t = time.perf_counter()

@@ -165,15 +165,6 @@ class Settings(NamedTuple):
             penalty's growth rule do not apply, except that every max_inner steps taken the
             penalty grows by penalty_growth where r did not fall below violation_decrease
             times its value at the last such check.
-        sqp_endgame: 0 (the default): off. With R > 0 (and sqp_rounds 0), a start runs the
-            augmented Lagrangian until the first multiplier update at which it is feasible
-            (violation <= feas_tol) with a penalty of at least endgame_penalty, and SQP steps
-            of R rounds from there on (the endgame:
-            `sqp_rounds`' rules, from the multipliers and penalty it has then). The augmented
-            Lagrangian's path, which decides the minimum a start reaches, is kept; its slow
-            part, the last inner minimisations at a large penalty that polish a feasible point
-            to the certificate, is replaced. max_outer counts the augmented Lagrangian's
-            updates only; a start whose endgame finds no step left stops there (stalled).
     """
 
     max_evals: int = 400
@@ -200,8 +191,6 @@ class Settings(NamedTuple):
     curvature_max: float = 1e5
     x_max: float = 1e8
     sqp_rounds: int = 0
-    sqp_endgame: int = 0
-    endgame_penalty: float = 0.0
 
 
 class Result(NamedTuple):
@@ -255,7 +244,6 @@ class State(NamedTuple):
     converged: jax.Array
     failed: jax.Array
     done: jax.Array
-    endgame: jax.Array  # SQP steps from here on (Settings.sqp_endgame)
 
 
 def merit(f, c_eq, c_in, lam_eq, lam_in, mu):
@@ -419,7 +407,7 @@ def model_step(model: Model, lin, b, lam_eq, lam_in, mu, nu, iters: int, tol: fl
     return p, pred
 
 
-def sqp_step(model: Model, lin, b, lam_eq, lam_in, mu, nu, s: Settings, rounds: int = 0):
+def sqp_step(model: Model, lin, b, lam_eq, lam_in, mu, nu, s: Settings):
     """The SQP step at lin: the QP  min phi(P + dP p) + p.B.p / 2 + nu |p|^2 / 2  subject to the
     linearised rows  c_eq + J_eq p = 0,  c_in + J_in p <= 0,  by s.sqp_rounds rounds of the
     method of multipliers from (lam_eq, lam_in) with the penalty mu (each round one
@@ -428,10 +416,10 @@ def sqp_step(model: Model, lin, b, lam_eq, lam_in, mu, nu, s: Settings, rounds: 
     The last round's p minimises the model of psi(.; v, mu) exactly, for the multipliers v it
     was computed with (at a QP solution they are its own: then p is the QP's step for any mu),
     so its predicted decrease of that merit is >= 0. Returns (p, pred, v_eq, v_in): v, the
-    multipliers the merit of this step uses. `rounds` replaces s.sqp_rounds where > 0."""
+    multipliers the merit of this step uses."""
     v_eq, v_in = lam_eq, lam_in
     p, pred = model_step(model, lin, b, v_eq, v_in, mu, nu, s.model_iters, s.model_tol)
-    for _ in range((rounds or s.sqp_rounds) - 1):
+    for _ in range(s.sqp_rounds - 1):
         _, de, di = model.jvp(lin, p)
         v_eq = jnp.clip(v_eq + mu * (lin.c_eq + de), -s.multiplier_max, s.multiplier_max)
         v_in = jnp.clip(v_in + mu * (lin.c_in + di), 0.0, s.multiplier_max)
@@ -489,7 +477,6 @@ def init(
         converged=jnp.asarray(False),
         failed=jnp.asarray(False),
         done=jnp.asarray(False),
-        endgame=jnp.asarray(False),
     )
 
 
@@ -549,12 +536,8 @@ def _step(model: Model, s: Settings, c: State) -> State:
     small = (_inf(g) <= inner_tol) | flat | (k_inner >= s.max_inner)
     inner_done = (taken & small) | stalled
     sqp = s.sqp_rounds > 0
-    hyb = not sqp and s.sqp_endgame > 0  # SQP steps once the start is in its endgame
-    eg = c.endgame
     if sqp:  # every step taken ends a (one-step) inner minimisation: test it, update lam
         inner_done = taken
-    elif hyb:
-        inner_done = jnp.where(eg, taken, inner_done)
 
     # multiplier and penalty update (the new multipliers are the weights at x)
     lam_eq_new = jnp.clip(w_eq, -s.multiplier_max, s.multiplier_max)
@@ -564,7 +547,7 @@ def _step(model: Model, s: Settings, c: State) -> State:
     certified = (viol <= s.feas_tol) & (stat <= s.stat_tol) & (comp <= s.comp_tol)
     grow = (kkt > min(s.feas_tol, s.comp_tol)) & (kkt > s.violation_decrease * c.prev_kkt)
     mu_new = jnp.where(grow, jnp.minimum(mu * s.penalty_growth, s.penalty_max), mu)
-    if sqp or hyb:
+    if sqp:
         # the penalty follows the KKT residual r as 1 / r (never falling): the QP's
         # stabilisation 1 / mu vanishes as the point converges (Wright's stabilised SQP), and
         # with it the linear rate a fixed penalty leaves the multipliers converging at. Where
@@ -575,9 +558,8 @@ def _step(model: Model, s: Settings, c: State) -> State:
         r = jnp.maximum(kkt, stat)
         window = k_inner >= s.max_inner
         stuck = window & (r > min(s.feas_tol, s.comp_tol)) & (r > s.violation_decrease * c.prev_kkt)
-        mu_sqp = jnp.where(stuck, jnp.minimum(mu * s.penalty_growth, s.penalty_max), mu)
-        mu_sqp = jnp.maximum(mu_sqp, jnp.minimum(s.penalty_max, 1.0 / r))
-        mu_new = mu_sqp if sqp else jnp.where(eg, mu_sqp, mu_new)
+        mu_new = jnp.where(stuck, jnp.minimum(mu * s.penalty_growth, s.penalty_max), mu)
+        mu_new = jnp.maximum(mu_new, jnp.minimum(s.penalty_max, 1.0 / r))
     upd = inner_done & ~certified
     # at a certified point the new multipliers are the ones that certify it: keep them too
     lam_eq = jnp.where(inner_done, lam_eq_new, c.lam_eq)
@@ -593,9 +575,7 @@ def _step(model: Model, s: Settings, c: State) -> State:
         jnp.where(rho > 0.75, c.nu / 3.0, jnp.where(rho < 0.25, c.nu * 2.0, c.nu)),
         jnp.where(c.fresh, c.nu, c.nu * 4.0),
     )
-    if hyb:
-        nu = jnp.where(upd & ~eg, jnp.maximum(nu, s.damping_init), nu)
-    elif not sqp:
+    if not sqp:
         nu = jnp.where(upd, jnp.maximum(nu, s.damping_init), nu)  # a new merit: start afresh
     nu = jnp.clip(nu, s.damping_min, s.damping_max).astype(dtype)
     if sqp:
@@ -608,43 +588,10 @@ def _step(model: Model, s: Settings, c: State) -> State:
         psi, w_eq_v, w_in_v = merit(lin.f, lin.c_eq, lin.c_in, lam_eq, lam_in, mu)
         g = model.vjp(lin, u, w_eq_v, w_in_v)
         stalled_now = stalled  # nothing left to try at x: that start is done
-    elif hyb:
-        # the endgame begins at the first update that finds the start feasible at a penalty
-        # of at least endgame_penalty (after the update's growth); from the
-        # next step on it takes SQP steps (as above), the augmented Lagrangian's steps before
-        eg_next = eg | (upd & (viol <= s.feas_tol) & (mu >= s.endgame_penalty))
-
-        def al_step(_):
-            p, pred = model_step(model, lin, b, lam_eq, lam_in, mu, nu, s.model_iters, s.model_tol)
-            return p, pred, lam_eq, lam_in
-
-        def sqp_steps(_):
-            return sqp_step(model, lin, b, lam_eq, lam_in, mu, nu, s, s.sqp_endgame)
-
-        # a branch, not both: on CPU each lane runs on its own (under vmap, both and a select)
-        p, pred, v_eq, v_in = jax.lax.cond(eg_next, sqp_steps, al_step, None)
-        keep = ~eg_next | (certified & inner_done)
-        lam_eq, lam_in = jnp.where(keep, lam_eq, v_eq), jnp.where(keep, lam_in, v_in)
-        psi_v, w_eq_v, w_in_v = merit(lin.f, lin.c_eq, lin.c_in, lam_eq, lam_in, mu)
-        psi = jnp.where(eg_next, psi_v, psi)
-        g = jnp.where(eg_next, model.vjp(lin, u, w_eq_v, w_in_v), g)
     else:
         p, pred = model_step(model, lin, b, lam_eq, lam_in, mu, nu, s.model_iters, s.model_tol)
 
-    if hyb:  # max_outer counts the augmented Lagrangian's updates, not the endgame's steps
-        n_outer = c.n_outer + jnp.where(upd & ~eg, 1, 0)
-        prev_kkt = jnp.where(
-            eg, jnp.where(upd & window, r, c.prev_kkt), jnp.where(upd, kkt, c.prev_kkt)
-        )
-        k_inner = jnp.where(eg, jnp.where(upd & window, 0, k_inner), jnp.where(upd, 0, k_inner))
-    else:
-        n_outer = c.n_outer + jnp.where(upd, 1, 0)
-        if sqp:
-            prev_kkt = jnp.where(upd & window, r, c.prev_kkt)
-            k_inner = jnp.where(upd & window, 0, k_inner)
-        else:
-            prev_kkt = jnp.where(upd, kkt, c.prev_kkt)
-            k_inner = jnp.where(upd, 0, k_inner)
+    n_outer = c.n_outer + jnp.where(upd, 1, 0)
     failed = c.failed | failed_now | diverged
     nxt = c._replace(
         x=x,
@@ -657,25 +604,22 @@ def _step(model: Model, s: Settings, c: State) -> State:
         lam_eq=lam_eq,
         lam_in=lam_in,
         mu=mu,
-        prev_kkt=prev_kkt,
+        prev_kkt=jnp.where(upd & window, r, c.prev_kkt) if sqp else jnp.where(upd, kkt, c.prev_kkt),
         b=b,
         nu=nu,
         n_evals=c.n_evals + 1,
         n_outer=n_outer,
         n_inner=c.n_inner + jnp.where(taken, 1, 0),
-        k_inner=k_inner,
+        k_inner=jnp.where(upd & window, 0, k_inner) if sqp else jnp.where(upd, 0, k_inner),
         viol=jnp.where(inner_done, viol, c.viol),
         stat=jnp.where(inner_done, stat, c.stat),
         comp=jnp.where(inner_done, comp, c.comp),
         converged=c.converged | (certified & inner_done),
         failed=failed,
-        endgame=eg_next if hyb else c.endgame,
     )
     done = nxt.converged | failed | (nxt.n_evals >= s.max_evals)
     if sqp:
         done = done | stalled_now
-    elif hyb:  # in the endgame, a start with no step left is done (as under SQP steps)
-        done = done | (~eg_next & (nxt.n_outer >= s.max_outer)) | (eg & stalled)
     else:
         done = done | (nxt.n_outer >= s.max_outer)
     return nxt._replace(done=done)

@@ -184,21 +184,12 @@ def test_config_error_is_a_value_error():
         ("[case.solver]\nviolation_decrease = 0", "solver.violation_decrease", "> 0"),
         ("[case.solver]\nviolation_decrease = 1", "solver.violation_decrease", "< 1"),
         ("[case.solver]\nsqp_rounds = -1", "solver.sqp_rounds", ">= 0"),
-        ("[case.solver]\nsqp_endgame = -1", "solver.sqp_endgame", ">= 0"),
     ],
 )
 def test_impossible_value_is_named(tmp_path, line, key, says):
     message = error(tmp_path, f'[[case]]\nname = "c"\n{line}\n')
     assert f"case 'c': key '{key}' must be" in message
     assert says in message
-
-
-def test_sqp_endgame_and_sqp_rounds_exclude_each_other(tmp_path):
-    message = error(
-        tmp_path, '[[case]]\nname = "c"\n[case.solver]\nsqp_rounds = 2\nsqp_endgame = 2\n'
-    )
-    assert "case 'c'" in message and "'solver.sqp_endgame'" in message
-    assert "'solver.sqp_rounds'" in message and "exclude each other" in message
 
 
 def test_impossible_default_is_named_at_the_top_level(tmp_path):

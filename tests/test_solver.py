@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxwalk.solver import Result, Settings, dense_model, init, merit, minimize, resume
+from jaxwalk.solver import Result, Settings, dense_model, merit, minimize
 
 F64 = jnp.float64
 
@@ -301,36 +301,6 @@ def test_sqp_steps_reach_the_known_optimum(prob: Problem):
     """The opt-in SQP steps (`Settings.sqp_rounds`: the QP's multipliers at every step, a fixed
     penalty) certify the same optima and multipliers, the degenerate ones included."""
     _check_optimum(prob, _solve_batch(prob, SQP))
-
-
-ENDGAME = SETTINGS._replace(model_tol=1e-3, sqp_endgame=2)
-
-
-@pytest.mark.parametrize("prob", PROBLEMS + DEGENERATE, ids=[p.name for p in PROBLEMS + DEGENERATE])
-def test_sqp_endgame_reaches_the_known_optimum(prob: Problem):
-    """The opt-in SQP endgame (`Settings.sqp_endgame`: the augmented Lagrangian until a start
-    is feasible, SQP steps from there) certifies the same optima and multipliers."""
-    _check_optimum(prob, _solve_batch(prob, ENDGAME))
-
-
-def test_sqp_endgame_takes_over_once_feasible():
-    """On hs71 a start that is feasible but not yet certified at an update enters the endgame
-    (one of the three does; the others are certified at that update), and its augmented-
-    Lagrangian updates stop counting there: never more of them than without the endgame."""
-    prob = next(p for p in PROBLEMS if p.name == "hs71")
-    model = _model(prob)
-
-    def run(settings):
-        def one(x0):
-            state = init(model, x0, settings)
-            return resume(model, state, settings.max_evals, settings)
-
-        return jax.jit(jax.vmap(one))(jnp.asarray(prob.x0s, F64))
-
-    eg, al = run(ENDGAME), run(ENDGAME._replace(sqp_endgame=0))
-    assert bool(jnp.any(eg.endgame)) and not bool(jnp.any(al.endgame))
-    assert bool(jnp.all(eg.converged)) and bool(jnp.all(al.converged))
-    assert bool(jnp.all(eg.n_outer <= al.n_outer)), (eg.n_outer, al.n_outer)
 
 
 def _check_optimum(prob: Problem, res: Result):

@@ -5,7 +5,10 @@
 # starts of the paper case and of the first 16 of sweeps/gaits.toml's short quick step (whose
 # minima the penalty schedule moved before, results/bench/penalty_growth), each run in a process
 # of its own. VARIANTS lists R:MU pairs (default: off, R = 2 from the first feasible update, and
-# R = 2 from a feasible update at a penalty >= 1e4). Run from the repository root.
+# R = 2 from a feasible update at a penalty >= 1e4). Run from the repository root at commit
+# 01b7700, where the endgame was built (its options were removed again after this benchmark:
+# summary.md); the runs of eg0 and eg2 ran at 7b3011d (the same solver, without
+# endgame_penalty).
 set -euo pipefail
 out=results/bench/endgame
 for v in ${VARIANTS:-0:0 2:0 2:1e4}; do
