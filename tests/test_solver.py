@@ -303,6 +303,107 @@ def test_sqp_steps_reach_the_known_optimum(prob: Problem):
     _check_optimum(prob, _solve_batch(prob, SQP))
 
 
+def _one_element(model):
+    """The dense model as one element of all its variables: the partitioned quasi-Newton term
+    is then one BFGS matrix that starts at 0 (y y^T / s.y at the first pair) over bfgs_init I."""
+    return model._replace(
+        element_of=lambda s: s[None],
+        element_vjp=lambda lin, *w: model.vjp(lin, *w)[None],
+        assemble=lambda h: h[0],
+    )
+
+
+@pytest.mark.parametrize("prob", PROBLEMS + DEGENERATE, ids=[p.name for p in PROBLEMS + DEGENERATE])
+def test_partitioned_quasi_newton_reaches_the_known_optimum(prob: Problem):
+    """`Settings.quasi_newton = "partitioned"` certifies the same optima and multipliers."""
+    model = _one_element(_model(prob))
+    s = SETTINGS._replace(model_tol=1e-3, quasi_newton="partitioned")
+    x0s = jnp.asarray(prob.x0s, F64)
+    _check_optimum(prob, jax.jit(jax.vmap(lambda x0: minimize(model, x0, s)))(x0s))
+
+
+class _ChainLin(NamedTuple):
+    f: Any
+    power: Any
+    c_eq: Any
+    c_in: Any
+    grad_f: Any
+    j_eq: Any
+    j_in: Any
+    g_el: Any  # (K, 2) the element functions' gradients
+
+
+def _chain_model(n: int):
+    """A convex chained function of n variables, sum_k (x_k+1 - 2 x_k)^4 + (x_k - 1)^2, under
+    sum x = n - 1 and x_0 <= 0.5 (both active), as a `Model` with its n - 1 elements
+    (x_k, x_k+1) for the partitioned quasi-Newton term. Convex elements: with indefinite ones
+    (a chained Rosenbrock function) the partitioned term stalls short of the certificate at
+    many of its minima (results/bench/pqn/summary.md)."""
+
+    def elements(x):  # (n - 1, 2)
+        return jnp.stack([x[:-1], x[1:]], 1)
+
+    def element_f(z):
+        return (z[1] - 2.0 * z[0]) ** 4 + (z[0] - 1.0) ** 2
+
+    def fun(x):
+        f = jnp.sum(jax.vmap(element_f)(elements(x)))
+        return f, jnp.array([jnp.sum(x) - (n - 1.0)]), jnp.array([x[0] - 0.5])
+
+    dense = dense_model(fun)
+
+    def linearize(x):
+        d = dense.linearize(x)
+        return _ChainLin(*d, jax.vmap(jax.grad(element_f))(elements(x)))
+
+    def element_vjp(lin, w_cost, w_eq, w_in):
+        # the rows are linear: their gradient goes to any element that holds the variable
+        # (variable k to element k's first slot, the last one to the last element's second)
+        rows = lin.j_eq.T @ w_eq + lin.j_in.T @ w_in
+        g = w_cost * lin.g_el
+        g = g.at[:, 0].add(rows[:-1])
+        return g.at[-1, 1].add(rows[-1])
+
+    def assemble(h):
+        full = jnp.zeros((n, n), h.dtype)
+        for k in range(n - 1):
+            full = full.at[k : k + 2, k : k + 2].add(h[k])
+        return full
+
+    return dense._replace(
+        linearize=linearize, element_of=elements, element_vjp=element_vjp, assemble=assemble
+    )
+
+
+def test_partitioned_quasi_newton_on_a_partially_separable_problem():
+    """On a partially separable problem (`_chain_model`, 10 variables, 9 elements of 2), the
+    partitioned term certifies the optimum that the dense BFGS term certifies, from three
+    starts, and the element products are the model's own."""
+    n = 10
+    model = _chain_model(n)
+    rng = np.random.default_rng(3)
+    x0s = jnp.asarray(rng.uniform(-1.0, 1.5, (3, n)), F64)
+    s, t = (jnp.asarray(rng.standard_normal(n), F64) for _ in range(2))
+    lin = model.linearize(x0s[0])
+    w_eq, w_in = jnp.asarray([0.7], F64), jnp.asarray([1.3], F64)
+    z = model.element_of(s)
+    np.testing.assert_allclose(
+        jnp.sum(z * model.element_vjp(lin, 1.0, w_eq, w_in)),
+        jnp.dot(model.vjp(lin, 1.0, w_eq, w_in), s), rtol=1e-12)  # fmt: skip
+    h = jnp.asarray(rng.standard_normal((n - 1, 2, 2)), F64)
+    np.testing.assert_allclose(
+        s @ model.assemble(h) @ t, jnp.einsum("ka,kab,kb->", z, h, model.element_of(t)),
+        rtol=1e-12)  # fmt: skip
+
+    base = SETTINGS._replace(model_tol=1e-3, max_evals=600)
+    run = lambda st: jax.jit(jax.vmap(lambda x0: minimize(model, x0, st)))(x0s)  # noqa: E731
+    ref = run(base)
+    res = run(base._replace(quasi_newton="partitioned"))
+    assert np.all(np.asarray(ref.converged)) and np.all(np.asarray(res.converged))
+    np.testing.assert_allclose(res.x, ref.x, atol=1e-4)
+    assert float(res.x[0, 0]) == pytest.approx(0.5, abs=1e-6)  # x_0 <= 0.5 is active
+
+
 def _check_optimum(prob: Problem, res: Result):
     n_starts = prob.x0s.shape[0]
     assert res.x.shape == prob.x0s.shape
