@@ -296,7 +296,6 @@ def cmd_bench(args) -> int:
         against=args.against,
         pool=pools[0],
         model_tol=tols[0] if tols else None,
-        quasi_newton=args.quasi_newton,
     )
     return 0
 
@@ -1103,12 +1102,6 @@ def main(argv=None) -> int:
         default=None,
         help="search: the solver's model_tol in place of the case's; newton: the values to "
         "compare, comma-separated (default 0,0.001)",
-    )
-    b.add_argument(
-        "--quasi-newton",
-        default=None,
-        choices=("bfgs", "partitioned"),
-        help="search: the solver's quasi_newton in place of the case's",
     )
     b.add_argument(
         "--devices",

@@ -173,10 +173,6 @@ class Solver:
             step's QP solved by R rounds of multipliers, its multipliers kept, the penalty
             starting at penalty_init and raised to 1 / (KKT residual). Opt-in: measured on
             the paper case in the README ("SQP steps"), not the default.
-        quasi_newton: the curvature the linearisation leaves out (the rows' and the powers'
-            second derivatives): "bfgs" (the default), one BFGS matrix of the 12 (Np - 3)
-            variables; "partitioned", one BFGS matrix per via point of its 36 state
-            components (`solver.Settings.quasi_newton`). Opt-in (README).
     """
 
     max_evals: int = 1000
@@ -191,7 +187,6 @@ class Solver:
     model_tol: float = 1e-3
     violation_decrease: float = 0.9
     sqp_rounds: int = 0
-    quasi_newton: str = "bfgs"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -481,7 +476,6 @@ _SOLVER_RULES: dict[str, Check] = {
     "model_tol": _number(ge=0),
     "violation_decrease": _number(gt=0, lt=1),
     "sqp_rounds": _integer(ge=0),
-    "quasi_newton": _choice("bfgs", "partitioned"),
 }
 
 _CASE_RULES: dict[str, Check] = {

@@ -1031,22 +1031,17 @@ def nlp_model(problem: Problem):
         d2 = w * 0.5 * POWER_SMOOTHING**2 / root**3
         return surrogate_cost(problem, power), d1, d2
 
-    def state_of(s):  # the via points' state change along s, (K, 36)
+    def jvp(lin, s):
         win = ctrl_of(s)[:, window].transpose(1, 0, 2)  # (K, 12, 4)
         bl = local_basis(s.dtype)
         ds = sum(bl[:, :, None, i] * win[:, None, :, i] for i in range(4))  # (K, 3, 12)
-        return ds.reshape(n_via, 36)
-
-    def jvp(lin, s):
-        rows = jnp.einsum("krd,kd->kr", lin.jac, state_of(s))
+        ds = ds.reshape(n_via, 36)
+        rows = jnp.einsum("krd,kd->kr", lin.jac, ds)
         flat = rows.reshape(-1)
         return rows[:, -12:], flat[lay["eq_pos"]], flat[lay["in_pos"]]
 
-    def state_vjp(lin, w_cost, w_eq, w_in):  # the gradient in every via point's state, (K, 36)
-        return jnp.einsum("krd,kr->kd", lin.jac, pad(w_cost, w_eq, w_in))
-
     def vjp(lin, w_cost, w_eq, w_in):
-        gs = state_vjp(lin, w_cost, w_eq, w_in).reshape(n_via, 3, 12)
+        gs = jnp.einsum("krd,kr->kd", lin.jac, pad(w_cost, w_eq, w_in)).reshape(n_via, 3, 12)
         bl = local_basis(gs.dtype)
         c = sum(bl[:, d, None, :] * gs[:, d, :, None] for d in range(3))  # (K, 12, 4)
         return free_of(to_ctrl(c).reshape(-1))
@@ -1088,7 +1083,7 @@ def nlp_model(problem: Problem):
         rows = free_of(full.reshape(12 * npc, 12 * npc))  # T^T full, (n, 12 Np)
         return free_of(rows.T).T  # T^T full T
 
-    return Model(linearize, phi, jvp, vjp, gram, state_of, state_vjp, assemble)
+    return Model(linearize, phi, jvp, vjp, gram)
 
 
 def violations(problem: Problem, ctrl, basis=None) -> dict:

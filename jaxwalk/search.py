@@ -56,7 +56,6 @@ def settings_of(case: CaseConfig) -> S.Settings:
         model_tol=c.model_tol,
         violation_decrease=c.violation_decrease,
         sqp_rounds=c.sqp_rounds,
-        quasi_newton=c.quasi_newton,
         curvature_max=1e3,
         inner_pred=1e-6,
     )
@@ -1223,13 +1222,12 @@ def bench_search(
     against=None,
     pool=POOL,
     model_tol=None,
-    quasi_newton=None,
 ) -> dict:
     """Time a global search of a sweep's first case (its first `starts` starts) and tabulate every
     start: exact cost, certified or not, evaluations, stationarity. `against`: a solutions.npz of
     an earlier search of the same case and seed (another solver, another budget), whose first
     `starts` starts are the same starts (start i is drawn from the seed and i alone), shown side
-    by side. `model_tol`, `quasi_newton`: the solver's in place of the case's. Writes `out`
+    by side. `model_tol`: the solver's `model_tol` in place of the case's. Writes `out`
     (JSON) and a markdown table next to it."""
     from jaxwalk.config import load_sweep
 
@@ -1238,10 +1236,6 @@ def bench_search(
     if model_tol is not None:
         case = dataclasses.replace(
             case, solver=dataclasses.replace(case.solver, model_tol=float(model_tol))
-        )
-    if quasi_newton is not None:
-        case = dataclasses.replace(
-            case, solver=dataclasses.replace(case.solver, quasi_newton=quasi_newton)
         )
     problem = prepare(case, config)
     t = time.perf_counter()

@@ -77,12 +77,6 @@ class Model(NamedTuple):
         ``sum w_cost P + w_eq.c_eq + w_in.c_in``.
     gram: ``(lin, d_cost, d_eq, d_in) -> (n, n)``,
         ``dP^T diag(d_cost) dP + J_eq^T diag(d_eq) J_eq + J_in^T diag(d_in) J_in``.
-
-    For the partitioned quasi-Newton term (`Settings.quasi_newton`), where the NLP is a sum of
-    K element functions of d-dimensional element variables z_k = Z_k x (linear in x):
-    element_of: ``s (n,) -> (K, d)``, the element variables' change Z_k s along s.
-    element_vjp: like vjp, but the gradient with respect to each z_k, ``(K, d)``.
-    assemble: ``(K, d, d) -> (n, n)``, sum_k Z_k^T H_k Z_k.
     """
 
     linearize: Callable
@@ -90,9 +84,6 @@ class Model(NamedTuple):
     jvp: Callable
     vjp: Callable
     gram: Callable
-    element_of: Callable | None = None
-    element_vjp: Callable | None = None
-    assemble: Callable | None = None
 
 
 class DenseLin(NamedTuple):
@@ -164,11 +155,6 @@ class Settings(NamedTuple):
         bfgs_init: B starts as bfgs_init * I.
         curvature_max: BFGS pairs that would add more curvature than this are skipped.
         x_max: a start with max|x| beyond this has diverged (failed).
-        quasi_newton: "bfgs" (the default): B is one dense BFGS matrix of the n variables.
-            "partitioned": B = bfgs_init * I + sum_k Z_k^T H_k Z_k, one Powell-damped BFGS
-            matrix H_k per element of a partially separable NLP (Griewank and Toint 1982),
-            each updated from its own secant pair at every step taken, so every step teaches
-            all K of them (the model's `element_of`, `element_vjp` and `assemble`).
         sqp_rounds: 0 (the default): the augmented Lagrangian above. With R > 0, SQP steps
             (`sqp_step`): every step solves the linearised problem's QP by R rounds of the
             method of multipliers on the model (each a `model_step`), the multipliers follow
@@ -204,7 +190,6 @@ class Settings(NamedTuple):
     bfgs_init: float = 1e-2
     curvature_max: float = 1e5
     x_max: float = 1e8
-    quasi_newton: str = "bfgs"
     sqp_rounds: int = 0
 
 
@@ -248,7 +233,6 @@ class State(NamedTuple):
     mu: jax.Array
     prev_kkt: jax.Array
     b: jax.Array  # (n, n) BFGS part of the model
-    hb: jax.Array  # (K, d, d) element BFGS matrices (quasi_newton "partitioned"), else (0,)
     nu: jax.Array  # Levenberg-Marquardt damping
     n_evals: jax.Array
     n_outer: jax.Array
@@ -317,24 +301,6 @@ def _bfgs(b, s, y, curvature_max):
     new = b - jnp.outer(bs, bs) / jnp.where(ok, sbs, 1.0) + jnp.outer(r, r) / jnp.where(ok, sr, 1.0)
     new = 0.5 * (new + new.T)
     return jnp.where(ok, new, b)
-
-
-ELEMENT_START = 1e-3  # an element's matrix starts at this fraction of its first pair's y.y / s.y
-
-
-def _element_bfgs(h, s, y, curvature_max):
-    """Powell-damped BFGS update of one element matrix H, which starts at 0 (the element has
-    seen no pair). Its first pair with s.y > 0 sets it to (y.y / s.y) I before the update
-    (Shanno and Phua's scaling; BFGS from a singular matrix keeps its null space, so never
-    from 0). Skips a pair as `_bfgs` does, the first one too."""
-    sy = jnp.dot(s, y)
-    fresh = jnp.trace(h) <= 0
-    sigma = jnp.dot(y, y) / jnp.where(sy > 0, sy, 1.0)
-    first = fresh & (sy > 0) & (sigma <= curvature_max)  # a kink's pair starts nothing
-    start = jnp.where(first, ELEMENT_START * sigma, 0.0) * jnp.eye(h.shape[0], dtype=h.dtype)
-    h0 = jnp.where(fresh, start, h)
-    new = _bfgs(h0, s, y, curvature_max)
-    return jnp.where(jnp.trace(new) > 0, new, h)
 
 
 def _cholesky_solve(h, g):
@@ -481,13 +447,6 @@ def init(
     n = x0.shape[0]
     sc = lambda v: jnp.asarray(v, dtype)  # noqa: E731
     i0 = jnp.asarray(0, jnp.int32)
-    if s.quasi_newton == "partitioned":
-        k, d = jax.eval_shape(model.element_of, x0).shape
-        hb = jnp.zeros((k, d, d), dtype)
-    elif s.quasi_newton == "bfgs":
-        hb = jnp.zeros((0,), dtype)
-    else:
-        raise ValueError(f"quasi_newton: {s.quasi_newton!r} is neither 'bfgs' nor 'partitioned'")
     if multipliers is None:
         lam_eq, lam_in, mu = jnp.zeros((m_eq,), dtype), jnp.zeros((m_in,), dtype), s.penalty_init
     else:
@@ -507,7 +466,6 @@ def init(
         mu=sc(mu),
         prev_kkt=sc(jnp.inf),
         b=s.bfgs_init * jnp.eye(n, dtype=dtype),
-        hb=hb,
         nu=sc(s.damping_init),
         n_evals=i0,
         n_outer=i0,
@@ -553,18 +511,8 @@ def _step(model: Model, s: Settings, c: State) -> State:
     # penalty's max(0, lam + mu c) and the cost's phi'): what the linearisation leaves out
     _, w_eq_x, w_in_x = merit(c.lin.f, c.lin.c_eq, c.lin.c_in, c.lam_eq, c.lam_in, mu)
     u_x = model.phi(c.lin.power)[1]
-    if s.quasi_newton == "partitioned":  # one pair per element: z_k's step, its gradient change
-        z = model.element_of(c.p)
-        y_z = model.element_vjp(lin_t, u_x, w_eq_x, w_in_x)
-        y_z = y_z - model.element_vjp(c.lin, u_x, w_eq_x, w_in_x)
-        pairs = jax.vmap(lambda h, a, b: _element_bfgs(h, a, b, s.curvature_max))
-        hb = jnp.where(taken, pairs(c.hb, z, y_z), c.hb)
-        n = c.x.shape[0]
-        b = s.bfgs_init * jnp.eye(n, dtype=dtype) + model.assemble(hb)
-    else:
-        y = model.vjp(lin_t, u_x, w_eq_x, w_in_x) - c.g
-        b = jnp.where(taken, _bfgs(c.b, c.p, y, s.curvature_max), c.b)
-        hb = c.hb
+    y = model.vjp(lin_t, u_x, w_eq_x, w_in_x) - c.g
+    b = jnp.where(taken, _bfgs(c.b, c.p, y, s.curvature_max), c.b)
 
     # the current point
     x = jnp.where(accept, x_t, c.x)
@@ -658,7 +606,6 @@ def _step(model: Model, s: Settings, c: State) -> State:
         mu=mu,
         prev_kkt=jnp.where(upd & window, r, c.prev_kkt) if sqp else jnp.where(upd, kkt, c.prev_kkt),
         b=b,
-        hb=hb,
         nu=nu,
         n_evals=c.n_evals + 1,
         n_outer=n_outer,

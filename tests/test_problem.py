@@ -282,32 +282,3 @@ def test_structured_model_matches_dense(nlp_problem):
     np.testing.assert_allclose(cost, cost_ref, rtol=0, atol=1e-12 * np.abs(cost_ref).max())
     for k, mine in out.items():
         np.testing.assert_array_less(np.abs(np.asarray(mine) - ref[k]), 1e-12 * size[k] + 1e-300)
-
-
-def test_element_products_are_the_models_products(paper):
-    """The partitioned quasi-Newton term's element products (`nlp_model`: element_of,
-    element_vjp, assemble; the elements are the via points' 36 state components) are the
-    model's own: sum_k z_k(s).g_k = vjp.s, and s^T assemble(H) t = sum_k z_k(s)^T H_k z_k(t)."""
-    x = _random_points(paper, 1, seed=5)[0]
-    model = P.nlp_model(paper)
-    rng = np.random.default_rng(2)
-    s, t = rng.standard_normal(x.shape), rng.standard_normal(x.shape)
-
-    def products(x, s, t):
-        lin = model.linearize(x)
-        _, d1, _ = model.phi(lin.power)
-        w_eq, w_in = jnp.ones_like(lin.c_eq), jnp.linspace(0.0, 1.0, lin.c_in.shape[0])
-        z_s, z_t = model.element_of(s), model.element_of(t)
-        a = jax.random.normal(jax.random.PRNGKey(0), z_s.shape + z_s.shape[-1:], x.dtype)
-        h = a + a.transpose(0, 2, 1)
-        return {
-            "dual": jnp.sum(z_s * model.element_vjp(lin, d1, w_eq, w_in)),
-            "dual_ref": jnp.dot(model.vjp(lin, d1, w_eq, w_in), s),
-            "form": s @ model.assemble(h) @ t,
-            "form_ref": jnp.einsum("ka,kab,kb->", z_s, h, z_t),
-        }
-
-    out = {k: float(v) for k, v in op_by_op(products)(x, s, t).items()}
-    assert jax.eval_shape(model.element_of, jnp.asarray(x)).shape == (len(paper.via_t), 36)
-    assert out["dual"] == pytest.approx(out["dual_ref"], rel=1e-10)
-    assert out["form"] == pytest.approx(out["form_ref"], rel=1e-10)

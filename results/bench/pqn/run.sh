@@ -3,7 +3,8 @@
 # matrix per via point of its 36 state components) against the default (one BFGS matrix of the
 # 108 variables), side by side: `jaxwalk bench search` of the first 32 starts of the paper case
 # and of the first 16 of sweeps/gaits.toml's short quick step, each run in a process of its own,
-# the two taking turns. Run from the repository root.
+# one after the other. Run from the repository root at commit cac31d7, where the option was built
+# (it was removed in the next commit; summary.md). The short quick step's two were not run.
 set -euo pipefail
 out=results/bench/pqn
 for qn in bfgs partitioned; do
