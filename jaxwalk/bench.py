@@ -771,6 +771,116 @@ def _stabiliser_markdown(res: dict) -> str:
 # --- jaxwalk bench trip: where one solver trip's time goes ------------------------------------
 
 
+def bench_tighten(
+    against, starts, config: str = "sweeps/paper.toml", tol: float = 1e-6, out=None
+) -> dict:
+    """How much of a certified point's cost is the feasibility tolerance's: each listed start's
+    certified point of an earlier run (`against`, its solutions.npz) warm-started with the
+    multipliers that certified it and the first penalty WARM_PENALTY, and solved again with the
+    solver's feasibility test `tol` in every group's own unit instead of the case's
+    ``solver.tol``; the exact cost before and after, the violations, the linearisations and how
+    far the point moved. A point that is a minimum of the NLP itself moves by its violation
+    only; one whose cost rests on its violation (a row met to 3e-4 of the allowed 1e-3 with a
+    large multiplier) moves to another point. tighten.json and tighten.md in `out`."""
+    import dataclasses
+
+    from jaxwalk import certify as C
+    from jaxwalk import problem as P
+    from jaxwalk import search
+    from jaxwalk.config import load_sweep
+
+    index = start_indices(starts)
+    base = load_sweep(config)[0]
+    case = dataclasses.replace(base, n_starts=len(index))
+    problem = search.prepare(case, config)
+    sol = io.read_npz(against)
+    if len(sol["cost"]) <= index[-1]:
+        raise InputError(f"{against}: has {len(sol['cost'])} starts, start {index[-1]} asked")
+    if not all(bool(sol["converged"][i]) for i in index):
+        bad = [i for i in index if not bool(sol["converged"][i])]
+        raise InputError(f"{against}: start {bad[0]} is not certified there")
+    c = case.solver
+    settings = search.settings_of(case)._replace(feas_tol=P.FEAS_TOL * tol / c.tol)
+    x0 = np.asarray(problem.x_of(jnp.asarray(sol["ctrl"][index])), np.float64)
+    multipliers = (
+        jnp.asarray(sol["lam_eq"][index]),
+        jnp.asarray(sol["lam_in"][index]),
+        jnp.full((len(index),), WARM_PENALTY),
+    )
+    lanes = search.lanes_of([problem], np.zeros(len(index), int))
+    t = time.perf_counter()
+    state = search.start_all(lanes, jnp.asarray(x0), settings, multipliers)
+    until = jnp.full((len(index),), settings.max_evals, jnp.int32)
+    jax.block_until_ready(search.resume_all(lanes, state, jnp.zeros_like(until), settings))
+    compile_s = time.perf_counter() - t
+    t = time.perf_counter()
+    r = search.S.result(search.resume_all(lanes, state, until, settings))
+    solve_s = time.perf_counter() - t
+    x = np.asarray(r.x, np.float64)
+    cost = np.asarray(search.assess(problem, problem.ctrl(jnp.asarray(x)))[0])
+    kw = dict(stat_tol=c.stat_tol, comp_tol=c.comp_tol)
+    before = C.certify(problem, x0, sol["lam_eq"][index], sol["lam_in"][index], tol=c.tol, **kw)
+    after, _, _ = C.certify_kkt_point(
+        problem, x, np.asarray(r.lam_eq), np.asarray(r.lam_in), tol=tol, **kw
+    )
+    rows = []
+    for k, i in enumerate(index):
+        rows.append(
+            {
+                "start": i,
+                "cost_before_J": float(sol["cost"][i]),
+                "violation_before": float(before.max_violation[k]),
+                "cost_after_J": float(cost[k]),
+                "violation_after": float(after.max_violation[k]),
+                "certified_at_tol": bool(after.certified[k]),
+                "solver_converged": bool(r.converged[k]),
+                "stationarity_after": float(after.stationarity[k]),
+                "linearisations": int(r.n_evals[k]),
+                "moved_max_abs": float(np.abs(x[k] - x0[k]).max()),
+            }
+        )
+    res = {
+        "config": config,
+        "against": str(against),
+        "tol": tol,
+        "case_tol": c.tol,
+        "starts": rows,
+        "compile_s": compile_s,
+        "solve_s": solve_s,
+        "versions": search._versions(),
+    }
+    if out is not None:
+        out = Path(out)
+        io.write_json(out / "tighten.json", res)
+        io.write_text(out / "tighten.md", _tighten_markdown(res))
+    print(_tighten_markdown(res))
+    return res
+
+
+def _tighten_markdown(res: dict) -> str:
+    lines = [
+        f"# The certified points of `{res['against']}` with the feasibility test at "
+        f"{res['tol']:g} instead of {res['case_tol']:g}",
+        "",
+        "Each start warm-started at its certified point and multipliers (first penalty "
+        f"{WARM_PENALTY:g}); exact cost of eq. 5, largest violation in the groups' own units, "
+        f"commit {res['versions']['commit']}.",
+        "",
+        "| start | cost before (J) | violation before | cost after (J) | change | violation after "
+        "| certified at the tighter test | linearisations | max abs change of x |",
+        "|---:|---:|---:|---:|---:|---:|---|---:|---:|",
+    ]
+    for p in res["starts"]:
+        change = p["cost_after_J"] / p["cost_before_J"] - 1
+        lines.append(
+            f"| {p['start']} | {p['cost_before_J']:.4f} | {p['violation_before']:.1e} | "
+            f"{p['cost_after_J']:.4f} | {100 * change:+.2f} % | {p['violation_after']:.1e} | "
+            f"{'yes' if p['certified_at_tol'] else 'no'} | {p['linearisations']} | "
+            f"{p['moved_max_abs']:.1e} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def bench_trip(config: str = "sweeps/paper.toml", lanes: int = 64, repeats: int = 5, out=None):
     """Each piece of one loop trip of the batched solver, jitted alone over `lanes` starts of the
     sweep file's first case (its dtype): the linearisation, one Gram matrix, a Jacobian-vector

@@ -129,7 +129,9 @@ def _counts(text: str) -> tuple[int, ...]:
     return counts
 
 
-BENCH_WHAT = ("dynamics", "search", "peers", "stabiliser", "trip", "compile", "devices", "newton")
+BENCH_WHAT = (
+    "dynamics", "search", "peers", "stabiliser", "trip", "compile", "devices", "newton", "tighten"
+)  # fmt: skip
 
 
 def _model_tols(text: str | None, what: str) -> tuple[float, ...] | None:
@@ -171,8 +173,12 @@ def cmd_bench(args) -> int:
         )
     _ipopt_options(args.ipopt_option)
     start_index = _start_index(args.start_index)
-    if start_index is not None and args.what != "peers":
-        raise InputError("--start-index is for peers only (the others take --starts)")
+    if start_index is not None and args.what not in ("peers", "tighten"):
+        raise InputError("--start-index is for peers and tighten (the others take --starts)")
+    if args.what == "tighten" and (args.against is None or start_index is None):
+        raise InputError("tighten needs --against SOLUTIONS_NPZ and --start-index")
+    if not args.tol > 0:
+        raise InputError(f"--tol must be > 0, got {args.tol}")
     if start_index is not None and args.starts is not None:
         raise InputError("--start-index and --starts: give one of them")
     peer_starts = start_index or args.starts or 8
@@ -203,7 +209,9 @@ def cmd_bench(args) -> int:
 
         check_polish_inputs(Path(args.out) / "peers", peer_starts, solvers)
     out = out_folder(args.out)
-    setup_jax(x64=args.what in ("search", "peers", "trip"))  # searches and certificates are float64
+    setup_jax(
+        x64=args.what in ("search", "peers", "trip", "tighten")
+    )  # searches and certificates are float64
     if args.what == "dynamics":
         from jaxwalk.bench import bench_dynamics
 
@@ -244,6 +252,11 @@ def cmd_bench(args) -> int:
             jobs=args.jobs,
             ipopt_options=_ipopt_options(args.ipopt_option),
         )
+        return 0
+    if args.what == "tighten":
+        from jaxwalk.bench import bench_tighten
+
+        bench_tighten(args.against, start_index, config=args.config, tol=args.tol, out=out)
         return 0
     if args.what == "compile":
         from jaxwalk.bench import bench_compile
@@ -1001,7 +1014,9 @@ def main(argv=None) -> int:
         "its later runs; devices: the search (--starts, default 16, --pool lanes per device) "
         "in a process per CPU device count (--devices), whether every start ends the same; "
         "newton: the search (--starts, default 16) in a process per --model-tol value, all "
-        "Newton iterations on each step's model against ending them early",
+        "Newton iterations on each step's model against ending them early; tighten: "
+        "--against's certified points of --start-index solved again with the feasibility test "
+        "at --tol",
     )
     b.add_argument("--out", default="out/bench", help="output folder")
     b.add_argument(
@@ -1013,7 +1028,8 @@ def main(argv=None) -> int:
     b.add_argument(
         "--start-index",
         default=None,
-        help="peers: the starts to solve by index instead of the first --starts, "
+        help="peers: the starts to solve by index instead of the first --starts (tighten: "
+        "the starts of --against to tighten), "
         "comma-separated, ranges a-b inclusive (e.g. 0-23,126)",
     )
     b.add_argument("--via", type=int, default=48, help="dynamics: via points per start")
@@ -1095,7 +1111,14 @@ def main(argv=None) -> int:
     b.add_argument(
         "--against",
         default=None,
-        help="search: an earlier solutions.npz of the same case and seed, compared start by start",
+        help="search: an earlier solutions.npz of the same case and seed, compared start by "
+        "start; tighten: the run whose certified points are tightened",
+    )
+    b.add_argument(
+        "--tol",
+        type=float,
+        default=1e-6,
+        help="tighten: the feasibility test in every group's own unit (the case's: 1e-3)",
     )
     b.add_argument(
         "--model-tol",

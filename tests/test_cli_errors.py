@@ -307,7 +307,10 @@ def test_sweep_process_options_are_checked_before_anything_runs(capsys, tmp_path
         (["peers", "--start-index", "3-x"], "--start-index: expected indices and ranges"),
         (["peers", "--start-index", "-2"], "--start-index: expected indices and ranges"),
         (["peers", "--start-index", "4", "--starts", "2"], "--start-index and --starts: give one"),
-        (["search", "--start-index", "4"], "--start-index is for peers only"),
+        (["search", "--start-index", "4"], "--start-index is for peers and tighten"),
+        (["tighten", "--start-index", "4"], "tighten needs --against SOLUTIONS_NPZ and"),
+        (["tighten", "--against", "x.npz"], "tighten needs --against SOLUTIONS_NPZ and"),
+        (["search", "--tol", "0"], "--tol must be > 0, got 0.0"),
         (
             ["peers", "--start-index", "2-3,7", "--solvers", "jaxwalk-from-slsqp"],
             "slsqp_2.npz: missing; --solvers",
