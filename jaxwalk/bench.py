@@ -789,6 +789,7 @@ def bench_tighten(
     from jaxwalk import search
     from jaxwalk.config import load_sweep
 
+    search._git_commit()  # the code this process runs, read before anything can change it
     index = start_indices(starts)
     base = load_sweep(config)[0]
     case = dataclasses.replace(base, n_starts=len(index))

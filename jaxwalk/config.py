@@ -168,6 +168,14 @@ class Solver:
             step sent 12 of 16 starts to its second minimum instead of 5; 0.7 did that too
             (results/bench/penalty_growth). Runs whose run.json has no
             ``solver.violation_decrease`` used 0.9 (`LEGACY_VIOLATION_DECREASE`).
+        solve_tol: the solver's own feasibility test, each group in its own unit; ``None``
+            (the default): ``tol``. The solver goes on until its iterate meets it; the
+            certificate still judges at ``tol``. With 1e-3 the solver stops at the first
+            multiplier update whose point is within 1e-3, and where a row with a large
+            multiplier is met only to that (the swing sole's orientation at 3e-4 rad), the cost
+            rests on the slack: the paper case's best certified point, 6.3077 J, solved again to
+            1e-6 certified at 6.5224 J, and every point below 6.43 J but two moved to 6.52-6.97 J
+            (results/bench/tighten). Runs whose run.json has no ``solver.solve_tol`` used ``tol``.
         sqp_rounds: 0 (the default): the augmented Lagrangian's inner minimisations and
             multiplier updates. R > 0: SQP steps instead (`solver.Settings.sqp_rounds`): every
             step's QP solved by R rounds of multipliers, its multipliers kept, the penalty
@@ -186,6 +194,7 @@ class Solver:
     penalty_init: float = 0.1
     model_tol: float = 1e-3
     violation_decrease: float = 0.9
+    solve_tol: float | None = None
     sqp_rounds: int = 0
 
 
@@ -475,6 +484,7 @@ _SOLVER_RULES: dict[str, Check] = {
     "penalty_init": _number(gt=0),
     "model_tol": _number(ge=0),
     "violation_decrease": _number(gt=0, lt=1),
+    "solve_tol": lambda v: None if v is None else _number(gt=0)(v),  # None only from to_dict
     "sqp_rounds": _integer(ge=0),
 }
 
@@ -590,7 +600,14 @@ def _build(name: str, settings: Mapping[str, Any]) -> CaseConfig:
 
 
 def _check_case(case: CaseConfig, given: set[str], where: str) -> CaseConfig:
-    """What one key's rule cannot see: boundary states belong to fixed-configuration steps."""
+    """What one key's rule cannot see: boundary states belong to fixed-configuration steps; the
+    solver's feasibility test is no looser than the certificate's."""
+    s = case.solver
+    if s.solve_tol is not None and s.solve_tol > s.tol:
+        raise ConfigError(
+            f"{where}: key 'solver.solve_tol' = {s.solve_tol:g} is looser than 'solver.tol' = "
+            f"{s.tol:g}: the solver would stop at points the certificate rejects"
+        )
     if case.periodic:
         for b in ("start_state", "end_state"):
             if b in given:

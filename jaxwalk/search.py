@@ -43,13 +43,15 @@ def settings_of(case: CaseConfig) -> S.Settings:
     skipping them lowered the cost after 150 steps from 6.7 to 6.1 J. The penalty's growth test
     is the case's ``solver.violation_decrease`` (default 0.9: grow only when the violation fell
     by less than 10%; ALGENCAN's 0.5 is faster on the paper case and ends more starts of the
-    short quick step in its second minimum, results/bench/penalty_growth)."""
+    short quick step in its second minimum, results/bench/penalty_growth). The solver's
+    feasibility test is the case's ``solver.solve_tol`` where it is given (the scaled FEAS_TOL
+    stands for ``solver.tol``)."""
     c = case.solver
     return S.Settings(
         max_evals=c.max_evals,
         max_outer=c.max_outer,
         max_inner=c.max_inner,
-        feas_tol=P.FEAS_TOL,
+        feas_tol=P.FEAS_TOL if c.solve_tol is None else P.FEAS_TOL * c.solve_tol / c.tol,
         stat_tol=c.stat_tol,
         comp_tol=c.comp_tol,
         penalty_init=c.penalty_init,

@@ -184,6 +184,7 @@ def test_config_error_is_a_value_error():
         ("[case.solver]\nviolation_decrease = 0", "solver.violation_decrease", "> 0"),
         ("[case.solver]\nviolation_decrease = 1", "solver.violation_decrease", "< 1"),
         ("[case.solver]\nsqp_rounds = -1", "solver.sqp_rounds", ">= 0"),
+        ("[case.solver]\nsolve_tol = 0", "solver.solve_tol", "> 0"),
     ],
 )
 def test_impossible_value_is_named(tmp_path, line, key, says):
