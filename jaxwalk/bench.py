@@ -815,8 +815,9 @@ def bench_tighten(
     jax.block_until_ready(search.resume_all(lanes, state, jnp.zeros_like(until), settings))
     compile_s = time.perf_counter() - t
     t = time.perf_counter()
-    r = search.S.result(search.resume_all(lanes, state, until, settings))
+    state = jax.block_until_ready(search.resume_all(lanes, state, until, settings))
     solve_s = time.perf_counter() - t
+    r = search.S.result(state)
     x = np.asarray(r.x, np.float64)
     cost = np.asarray(search.assess(problem, problem.ctrl(jnp.asarray(x)))[0])
     kw = dict(stat_tol=c.stat_tol, comp_tol=c.comp_tol)
