@@ -350,6 +350,28 @@ def _warm_points(problem, folder: Path, solver: str, starts):
     return np.stack(xs), (lam_eq, lam_in, np.full(len(index), WARM_PENALTY))
 
 
+def _solve_starts(problem, x0, settings, multipliers=None):
+    """jaxwalk's batched solver from x0 (S, n), every start to its end, in one batch of S lanes
+    on one device; `multipliers` (lam_eq, lam_in, mu) warm-start it (`search.start_all`).
+    Returns (the `solver.Result`, compile seconds (the solve's programs loaded or compiled by a
+    call that runs no step), wall and CPU seconds of the solve)."""
+    from jaxwalk import search
+
+    x = jnp.asarray(x0, jnp.float64)
+    lanes = search.lanes_of([problem], np.zeros(len(x0), int))
+    if multipliers is not None:
+        multipliers = tuple(jnp.asarray(a, jnp.float64) for a in multipliers)
+    state = search.start_all(lanes, x, settings, multipliers)
+    until = jnp.full((len(x0),), settings.max_evals, jnp.int32)
+    t = time.perf_counter()
+    jax.block_until_ready(search.resume_all(lanes, state, jnp.zeros_like(until), settings))
+    compile_s = time.perf_counter() - t
+    t, c = time.perf_counter(), time.process_time()
+    state = jax.block_until_ready(search.resume_all(lanes, state, until, settings))
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
+    return search.S.result(state), compile_s, wall, cpu
+
+
 def _jaxwalk_starts(
     problem, x0, folder: Path, name: str = "jaxwalk", multipliers=None, index=None
 ) -> None:
@@ -360,19 +382,7 @@ def _jaxwalk_starts(
     from jaxwalk import search
 
     settings = search.settings_of(problem.case)
-    x = jnp.asarray(x0, jnp.float64)
-    lanes = search.lanes_of([problem], np.zeros(len(x0), int))
-    if multipliers is not None:
-        multipliers = tuple(jnp.asarray(a, jnp.float64) for a in multipliers)
-    state = search.start_all(lanes, x, settings, multipliers)
-    until = jnp.full((len(x0),), settings.max_evals, jnp.int32)
-    t = time.perf_counter()  # a call that runs no step loads (or traces and compiles) the solve
-    jax.block_until_ready(search.resume_all(lanes, state, jnp.zeros_like(until), settings))
-    compile_s = time.perf_counter() - t
-    t, c = time.perf_counter(), time.process_time()
-    state = jax.block_until_ready(search.resume_all(lanes, state, until, settings))
-    wall, cpu = time.perf_counter() - t, time.process_time() - c
-    r = search.S.result(state)
+    r, compile_s, wall, cpu = _solve_starts(problem, x0, settings, multipliers)
     index = list(range(len(x0))) if index is None else list(index)
     for k, i in enumerate(index):
         io.write_npz(
@@ -785,7 +795,6 @@ def bench_tighten(
     import dataclasses
 
     from jaxwalk import certify as C
-    from jaxwalk import problem as P
     from jaxwalk import search
     from jaxwalk.config import load_sweep
 
@@ -797,27 +806,16 @@ def bench_tighten(
     sol = io.read_npz(against)
     if len(sol["cost"]) <= index[-1]:
         raise InputError(f"{against}: has {len(sol['cost'])} starts, start {index[-1]} asked")
-    if not all(bool(sol["converged"][i]) for i in index):
-        bad = [i for i in index if not bool(sol["converged"][i])]
+    bad = [i for i in index if not bool(sol["converged"][i])]
+    if bad:
         raise InputError(f"{against}: start {bad[0]} is not certified there")
     c = case.solver
-    settings = search.settings_of(case)._replace(feas_tol=P.FEAS_TOL * tol / c.tol)
+    # the solver's feasibility test as a case's `solve_tol` sets it (`search.settings_of`)
+    tight = dataclasses.replace(case, solver=dataclasses.replace(c, solve_tol=tol))
+    settings = search.settings_of(tight)
     x0 = np.asarray(problem.x_of(jnp.asarray(sol["ctrl"][index])), np.float64)
-    multipliers = (
-        jnp.asarray(sol["lam_eq"][index]),
-        jnp.asarray(sol["lam_in"][index]),
-        jnp.full((len(index),), WARM_PENALTY),
-    )
-    lanes = search.lanes_of([problem], np.zeros(len(index), int))
-    t = time.perf_counter()
-    state = search.start_all(lanes, jnp.asarray(x0), settings, multipliers)
-    until = jnp.full((len(index),), settings.max_evals, jnp.int32)
-    jax.block_until_ready(search.resume_all(lanes, state, jnp.zeros_like(until), settings))
-    compile_s = time.perf_counter() - t
-    t = time.perf_counter()
-    state = jax.block_until_ready(search.resume_all(lanes, state, until, settings))
-    solve_s = time.perf_counter() - t
-    r = search.S.result(state)
+    multipliers = (sol["lam_eq"][index], sol["lam_in"][index], np.full(len(index), WARM_PENALTY))
+    r, compile_s, solve_s, _ = _solve_starts(problem, x0, settings, multipliers)
     x = np.asarray(r.x, np.float64)
     cost = np.asarray(search.assess(problem, problem.ctrl(jnp.asarray(x)))[0])
     kw = dict(stat_tol=c.stat_tol, comp_tol=c.comp_tol)

@@ -209,9 +209,8 @@ def cmd_bench(args) -> int:
 
         check_polish_inputs(Path(args.out) / "peers", peer_starts, solvers)
     out = out_folder(args.out)
-    setup_jax(
-        x64=args.what in ("search", "peers", "trip", "tighten")
-    )  # searches and certificates are float64
+    # searches and certificates are float64
+    setup_jax(x64=args.what in ("search", "peers", "trip", "tighten"))
     if args.what == "dynamics":
         from jaxwalk.bench import bench_dynamics
 
