@@ -168,14 +168,16 @@ class Solver:
             step sent 12 of 16 starts to its second minimum instead of 5; 0.7 did that too
             (results/bench/penalty_growth). Runs whose run.json has no
             ``solver.violation_decrease`` used 0.9 (`LEGACY_VIOLATION_DECREASE`).
-        solve_tol: the solver's own feasibility test, each group in its own unit; ``None``
-            (the default): ``tol``. The solver goes on until its iterate meets it; the
-            certificate still judges at ``tol``. With 1e-3 the solver stops at the first
-            multiplier update whose point is within 1e-3, and where a row with a large
-            multiplier is met only to that (the swing sole's orientation at 3e-4 rad), the cost
-            rests on the slack: the paper case's best certified point, 6.3077 J, solved again to
-            1e-6 certified at 6.5224 J, and every point below 6.43 J but two moved to 6.52-6.97 J
-            (results/bench/tighten). Runs whose run.json has no ``solver.solve_tol`` used ``tol``.
+        solve_tol: the solver's own feasibility test, each group in its own unit (default
+            1e-6, or ``tol`` where that is tighter; ``None``: ``tol``). The solver goes on
+            until its iterate meets it; the certificate still judges at ``tol``. With 1e-3 the
+            solver stopped at the first multiplier update whose point was within 1e-3, and
+            where a row with a large multiplier was met only to that (the swing sole's
+            orientation at 3e-4 rad), the cost rested on the slack: the paper case's best
+            certified point at 1e-3, 6.3077 J, solved again to 1e-6 certified at 6.5224 J, and
+            every point below 6.43 J but two moved to 6.52-6.97 J (results/bench/tighten).
+            Runs whose run.json has no ``solver.solve_tol``, or null, used ``tol``
+            (`LEGACY_SOLVE_TOL`).
         sqp_rounds: 0 (the default): the augmented Lagrangian's inner minimisations and
             multiplier updates. R > 0: SQP steps instead (`solver.Settings.sqp_rounds`): every
             step's QP solved by R rounds of multipliers, its multipliers kept, the penalty
@@ -194,7 +196,7 @@ class Solver:
     penalty_init: float = 0.1
     model_tol: float = 1e-3
     violation_decrease: float = 0.9
-    solve_tol: float | None = None
+    solve_tol: float | None = 1e-6
     sqp_rounds: int = 0
 
 
@@ -233,6 +235,10 @@ LEGACY_VIOLATION_DECREASE = 0.9
 """The `Solver.violation_decrease` of every run whose run.json has no
 ``solver.violation_decrease`` (it was fixed at 0.9 in `search.settings_of`), read back as what
 it ran."""
+
+LEGACY_SOLVE_TOL = None
+"""The `Solver.solve_tol` of every run whose run.json has no ``solver.solve_tol`` (before commit
+7dfd529 the solver's feasibility test was the certificate's ``tol``), read back as what it ran."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -304,8 +310,9 @@ class CaseConfig:
     def from_dict(cls, d: Mapping[str, Any], *, source: str = "config") -> CaseConfig:
         """Rebuild a case from ``to_dict()`` output (e.g. run.json's ``config``), checked as a
         sweep file would be. Missing keys take their defaults, except in a ``solver`` table
-        without ``penalty_init``, ``model_tol`` or ``violation_decrease``, which is an older
-        run's: `LEGACY_PENALTY_INIT`, `LEGACY_MODEL_TOL`, `LEGACY_VIOLATION_DECREASE`.
+        without ``penalty_init``, ``model_tol``, ``violation_decrease`` or ``solve_tol``, which
+        is an older run's: `LEGACY_PENALTY_INIT`, `LEGACY_MODEL_TOL`,
+        `LEGACY_VIOLATION_DECREASE`, `LEGACY_SOLVE_TOL`.
 
         Args:
             d: mapping as written by ``to_dict``.
@@ -322,6 +329,7 @@ class CaseConfig:
                 "penalty_init": LEGACY_PENALTY_INIT,
                 "model_tol": LEGACY_MODEL_TOL,
                 "violation_decrease": LEGACY_VIOLATION_DECREASE,
+                "solve_tol": LEGACY_SOLVE_TOL,
             }
             d["solver"] = {**legacy, **d["solver"]}
         name = _check_value(_CASE_RULES, "name", d.pop("name"), source)
@@ -595,6 +603,10 @@ def _parse_table(raw: Mapping[str, Any], where: str) -> dict[str, Any]:
 
 def _build(name: str, settings: Mapping[str, Any]) -> CaseConfig:
     settings = dict(settings)
+    solver = settings.get("solver", {})
+    if "solve_tol" not in solver and solver.get("tol", Solver.tol) < Solver.solve_tol:
+        # the default feasibility test is never looser than a tighter certificate's
+        settings["solver"] = {**solver, "solve_tol": solver["tol"]}
     tables = {t: cls(**settings.pop(t, {})) for t, (cls, _) in _TABLES.items()}
     return CaseConfig(name=name, **settings, **tables)
 

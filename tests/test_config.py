@@ -219,6 +219,15 @@ def test_wrong_type_is_named(tmp_path, line, key, says):
     assert says in message
 
 
+def test_solve_tol_default_follows_a_tighter_certificate(tmp_path):
+    """The solver's own feasibility test is 1e-6 unless the file's tol is tighter; one given
+    looser than tol is refused with the key named."""
+    assert load_sweep(sweep(tmp_path, "[solver]\ntol = 1e-3\n"))[0].solver.solve_tol == 1e-6
+    assert load_sweep(sweep(tmp_path, "[solver]\ntol = 1e-7\n"))[0].solver.solve_tol == 1e-7
+    text = "[solver]\ntol = 1e-7\nsolve_tol = 1e-6\n"
+    assert "'solver.solve_tol' = 1e-06 is looser than 'solver.tol'" in error(tmp_path, text)
+
+
 def test_toml_syntax_error_gives_the_line(tmp_path):
     message = error(tmp_path, 'stride = 0.3\nwidth = \n[[case]]\nname = "c"\n')
     assert str(tmp_path / "x.toml") in message

@@ -488,17 +488,17 @@ def test_the_first_penalty_is_the_case_setting():
     assert CaseConfig.from_dict({"name": "x"}).solver.penalty_init == 0.1  # no record: default
 
 
-def test_solve_tol_sets_the_solvers_feasibility_test_and_defaults_to_the_certificates():
-    """None (and a run.json without it) is the certificate's tol, the scaled FEAS_TOL itself
-    (the same program as before the key); 1e-6 asks the solver for 1000 times less; a looser
-    one than tol is refused."""
+def test_solve_tol_sets_the_solvers_feasibility_test_and_defaults_to_1e_6():
+    """1e-6 by default asks the solver for 1000 times less than the certificate's tol, or tol
+    where that is tighter; None (and a run.json without it) is tol, the scaled FEAS_TOL itself;
+    a looser one than tol is refused."""
     from jaxwalk import problem as P
     from jaxwalk.config import ConfigError
 
-    assert search.settings_of(CaseConfig(name="x")).feas_tol == P.FEAS_TOL
-    tight = dataclasses.replace(SMALL, solver=dataclasses.replace(SMALL.solver, solve_tol=1e-6))
-    assert search.settings_of(tight).feas_tol == pytest.approx(P.FEAS_TOL * 1e-3)
-    d = tight.to_dict()
+    assert search.settings_of(CaseConfig(name="x")).feas_tol == pytest.approx(P.FEAS_TOL * 1e-3)
+    legacy = dataclasses.replace(SMALL, solver=dataclasses.replace(SMALL.solver, solve_tol=None))
+    assert search.settings_of(legacy).feas_tol == P.FEAS_TOL
+    d = CaseConfig(name="x").to_dict()
     assert CaseConfig.from_dict(d).solver.solve_tol == 1e-6
     del d["solver"]["solve_tol"]
     assert CaseConfig.from_dict(d).solver.solve_tol is None
