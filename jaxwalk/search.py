@@ -44,8 +44,9 @@ def settings_of(case: CaseConfig) -> S.Settings:
     is the case's ``solver.violation_decrease`` (default 0.9: grow only when the violation fell
     by less than 10%; ALGENCAN's 0.5 is faster on the paper case and ends more starts of the
     short quick step in its second minimum, results/bench/penalty_growth). The solver's
-    feasibility test is the case's ``solver.solve_tol`` where it is given (the scaled FEAS_TOL
-    stands for ``solver.tol``)."""
+    feasibility test is the case's ``solver.solve_tol`` (default 1e-6; ``None``, an older
+    run's, is ``solver.tol``), FEAS_TOL scaled by solve_tol / tol since FEAS_TOL stands for
+    ``solver.tol``."""
     c = case.solver
     return S.Settings(
         max_evals=c.max_evals,
