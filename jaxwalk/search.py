@@ -9,8 +9,10 @@ one compiled program and one pool of lanes. run_case and global_search are the o
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import functools
+import gc
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -1196,10 +1198,13 @@ def run_sweep(
         pools.setdefault(key, []).append(CaseJob(case, out, p, log=say))
     # One pool per program: the lanes a case no longer needs take the next case's starts, and
     # each case's files are written as soon as its last start is done.
-    for (_, _, settings, _), jobs in pools.items():
+    shapes = [(robot, layout, dtype) for robot, layout, _, dtype in pools]
+    for k, ((_, _, settings, _), jobs) in enumerate(pools.items()):
         if len(jobs) > 1:
             say(f"{len(jobs)} cases in one pool")
         run_pool(jobs, settings, pool=pool, log=say)
+        if shapes[k] not in shapes[k + 1 :]:
+            release_programs()
     if not hosts.main:
         return 0
     wall = time.perf_counter() - t0 if pools else earlier
@@ -1216,6 +1221,25 @@ def run_sweep(
         for path in write_study(out):
             print(f"wrote {path}")
     return 0
+
+
+def release_programs() -> None:
+    """Let go of the compiled programs of a robot and layout that no later pool of the sweep
+    runs: each layout's solve, certificate and assessment hold gigabytes of executables and
+    their buffers, which otherwise stay with the process to its end (an Np study, one layout
+    per Np, grew to 15.9 GB). A later pool of the same shapes loads them again from the disk."""
+    programs.forget()
+    gc.collect()
+    _return_freed_memory()
+
+
+def _return_freed_memory() -> None:
+    """glibc keeps freed blocks of a large heap for later mallocs: hand them back to the
+    system, so that the freed executables leave the process's RSS (a no-op elsewhere)."""
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 def bench_search(

@@ -398,6 +398,37 @@ def test_two_cases_share_one_pool_and_each_gets_its_own_files(small_problem, sma
     np.testing.assert_array_equal(pooled["ctrl"], alone.ctrl)
 
 
+def test_a_sweep_lets_go_of_a_layouts_programs_once_no_later_pool_needs_them(tmp_path, monkeypatch):
+    """One pool per program, in the sweep's order; after each, the programs are released
+    (`search.release_programs`) unless a later pool runs the same robot and layout: here the
+    two n_ctrl = 8 pools keep theirs across the n_ctrl = 6 pool between them (nothing is solved:
+    `run_pool` only records)."""
+    events = []
+    monkeypatch.setattr(
+        search, "run_pool", lambda jobs, *a, **k: events.append([j.case.name for j in jobs])
+    )
+    monkeypatch.setattr(search, "release_programs", lambda: events.append("release"))
+    cases = [
+        SMALL,
+        dataclasses.replace(SMALL, name="wider", width=0.21),  # same layout and settings
+        dataclasses.replace(SMALL, name="np6", n_ctrl=6),  # another layout
+        dataclasses.replace(  # the first layout again, with other settings: another pool
+            SMALL, name="pen1", solver=dataclasses.replace(SMALL.solver, penalty_init=1.0)
+        ),
+    ]
+    assert search.run_sweep(cases, tmp_path) == 0
+    assert events == [["small", "wider"], ["np6"], "release", ["pen1"], "release"]
+
+
+def test_release_programs_drops_the_loaded_programs(monkeypatch):
+    """What `release_programs` lets go of: this process's loaded programs (`programs.forget`:
+    a later call loads them from the disk again)."""
+    called = []
+    monkeypatch.setattr(programs, "forget", lambda: called.append("forget"))
+    search.release_programs()
+    assert called == ["forget"]
+
+
 @pytest.mark.parametrize("strategy", ["line", "arc"])
 def test_start_i_is_the_same_in_any_batch(biped, strategy):
     """Start i's guess comes from the seed and i alone, bit for bit, in the search's own float32:
