@@ -46,15 +46,15 @@ def settings_of(case: CaseConfig) -> S.Settings:
     is the case's ``solver.violation_decrease`` (default 0.9: grow only when the violation fell
     by less than 10%; ALGENCAN's 0.5 is faster on the paper case and ends more starts of the
     short quick step in its second minimum, results/bench/penalty_growth). The solver's
-    feasibility test is the case's ``solver.solve_tol`` (default 1e-6; ``None``, an older
-    run's, is ``solver.tol``), FEAS_TOL scaled by solve_tol / tol since FEAS_TOL stands for
-    ``solver.tol``."""
+    feasibility test is the case's ``solver.solve_tol`` (default 1e-6, never looser than a
+    tighter ``solver.tol``; ``None``, an older run's, is ``solver.tol``), FEAS_TOL scaled by
+    solve_tol / tol since FEAS_TOL stands for ``solver.tol``."""
     c = case.solver
     return S.Settings(
         max_evals=c.max_evals,
         max_outer=c.max_outer,
         max_inner=c.max_inner,
-        feas_tol=P.FEAS_TOL if c.solve_tol is None else P.FEAS_TOL * c.solve_tol / c.tol,
+        feas_tol=P.FEAS_TOL * (1.0 if c.solve_tol is None else min(c.solve_tol, c.tol) / c.tol),
         stat_tol=c.stat_tol,
         comp_tol=c.comp_tol,
         penalty_init=c.penalty_init,

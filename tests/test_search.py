@@ -529,6 +529,9 @@ def test_solve_tol_sets_the_solvers_feasibility_test_and_defaults_to_1e_6():
     assert search.settings_of(CaseConfig(name="x")).feas_tol == pytest.approx(P.FEAS_TOL * 1e-3)
     legacy = dataclasses.replace(SMALL, solver=dataclasses.replace(SMALL.solver, solve_tol=None))
     assert search.settings_of(legacy).feas_tol == P.FEAS_TOL
+    # a certificate tighter than 1e-6, set in Python (a sweep file sets solve_tol = tol itself)
+    tight = CaseConfig(name="x", solver=Solver(tol=1e-7))
+    assert tight.solver.solve_tol == 1e-6 and search.settings_of(tight).feas_tol == P.FEAS_TOL
     d = CaseConfig(name="x").to_dict()
     assert CaseConfig.from_dict(d).solver.solve_tol == 1e-6
     del d["solver"]["solve_tol"]
