@@ -71,17 +71,9 @@ def _memory_back_after_each_module():
     it ends (the next module that needs one loads it from the persistent cache), so that one
     worker's executables and the other's compile (and a sweep test's child) fit together."""
     yield
-    import ctypes
-    import gc
+    from jaxwalk import search
 
-    from jaxwalk import programs
-
-    programs.forget()
-    gc.collect()
-    try:  # give the freed heap back to the system (glibc), not only to the allocator
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):
-        pass
+    search.release_programs()  # forget the programs, collect, hand the heap back (glibc)
 
 
 def pytest_collection_modifyitems(config, items):
