@@ -958,9 +958,12 @@ def bench_trip(config: str = "sweeps/paper.toml", lanes: int = 64, repeats: int 
 
 _SOLVE_LINE = re.compile(
     r"compiled the batched solve in ([0-9.]+) s \(stored programs so far: (\d+) traced, "
-    r"(\d+) loaded\)"
+    r"(\d+) loaded(?:; executables: (\d+) compiled, (\d+) loaded)?\)"
 )
 _GUESS_LINE = re.compile(r"guesses: .*, ([0-9.]+) s$")
+
+
+_DEVICES_LINE = re.compile(r"solving in \d+ lanes \(([^)]*)\)")
 
 
 def _run_child(cmd: list[str], log_path: Path, env: dict, what: str):
@@ -978,15 +981,19 @@ def _run_child(cmd: list[str], log_path: Path, env: dict, what: str):
     return wall, usage
 
 
-def bench_compile(config: str = "sweeps/compile_bench.toml", runs: int = 2, out=None) -> dict:
+def bench_compile(
+    config: str = "sweeps/compile_bench.toml", runs: int = 2, devices=None, out=None
+) -> dict:
     """What compiling costs a sweep: `jaxwalk sweep config` run `runs` times one after the
     other, each in its own process, all on one compilation cache that starts empty (a folder of
     this run's own, deleted after), so the first run traces and compiles everything and the
-    later ones find it all stored (`programs.py`: the traced programs; jax's persistent cache:
-    XLA's code). Per run: wall seconds, the solve's compile as the sweep logs it (the first
-    chunk's programs: start, solve and refill, loaded or traced, and their XLA code), the
-    guesses' time (their program, then the IK), the stored programs traced and loaded, and the
-    process's peak RSS. Writes `out` (JSON)."""
+    later ones find it all stored (`programs.py`: the traced programs and, on CPU, their
+    executables; jax's persistent cache: XLA's code of the rest). `devices`: the CPU device
+    count of each run ($JAXWALK_HOST_DEVICES; one run per entry), else the default of every
+    run. Per run: wall seconds, the solve's compile as the sweep logs it (the first chunk's
+    programs: start, solve and refill, loaded or traced, and their XLA code), the guesses' time
+    (their program, then the IK), the stored programs traced and loaded, the executables
+    compiled and loaded, and the process's peak RSS. Writes `out` (JSON)."""
     import shutil
     import sys
     import tempfile
@@ -997,9 +1004,13 @@ def bench_compile(config: str = "sweeps/compile_bench.toml", runs: int = 2, out=
     cases = load_sweep(config)
     scratch = Path(tempfile.mkdtemp(prefix="jaxwalk-bench-compile-"))
     rows = []
+    counts = list(devices) if devices else [None] * runs
     try:
-        env = {**os.environ, "JAXWALK_CACHE": str(scratch / "cache" / "xla")}
-        for i in range(runs):
+        for i, count in enumerate(counts):
+            env = {**os.environ, "JAXWALK_CACHE": str(scratch / "cache" / "xla")}
+            if count is not None:
+                env["JAXWALK_HOST_DEVICES"] = str(count)
+                env["XLA_FLAGS"] = _without_device_count(env.get("XLA_FLAGS", ""))
             log_path = scratch / f"run{i}.log"
             cmd = [sys.executable, "-m", "jaxwalk.cli", "sweep", str(config)]
             cmd += ["--out", str(scratch / f"out{i}")]
@@ -1015,13 +1026,18 @@ def bench_compile(config: str = "sweeps/compile_bench.toml", runs: int = 2, out=
                 "guesses_s": sum(guesses),
                 "programs_traced": int(solve.group(2)),
                 "programs_loaded": int(solve.group(3)),
+                "executables_compiled": int(solve.group(4) or 0),
+                "executables_loaded": int(solve.group(5) or 0),
+                "devices": _DEVICES_LINE.search(text).group(1),
                 "peak_rss_gb": usage.ru_maxrss / 2**20,  # kB on Linux
             }
             rows.append(row)
             print(
-                f"run {i + 1}: wall {wall:.1f} s, solve compiled in {row['solve_compile_s']:.1f} "
-                f"s, guesses {row['guesses_s']:.1f} s, stored programs {row['programs_traced']} "
-                f"traced / {row['programs_loaded']} loaded, peak RSS {row['peak_rss_gb']:.1f} GB"
+                f"run {i + 1} ({row['devices']}): wall {wall:.1f} s, solve compiled in "
+                f"{row['solve_compile_s']:.1f} s, guesses {row['guesses_s']:.1f} s, stored "
+                f"programs {row['programs_traced']} traced / {row['programs_loaded']} loaded, "
+                f"executables {row['executables_compiled']} compiled / "
+                f"{row['executables_loaded']} loaded, peak RSS {row['peak_rss_gb']:.1f} GB"
             )
     finally:
         shutil.rmtree(scratch, ignore_errors=True)

@@ -151,7 +151,7 @@ def _model_tols(text: str | None, what: str) -> tuple[float, ...] | None:
 
 def cmd_bench(args) -> int:
     _positive(args, "starts", "via", "repeats", "jobs")
-    counts = _counts(args.devices)
+    counts = _counts(args.devices) if args.devices is not None else None
     tols = _model_tols(args.model_tol, args.what)
     if args.config is None:
         args.config = "sweeps/compile_bench.toml" if args.what == "compile" else "sweeps/paper.toml"
@@ -260,7 +260,9 @@ def cmd_bench(args) -> int:
     if args.what == "compile":
         from jaxwalk.bench import bench_compile
 
-        bench_compile(config=args.config, runs=args.repeats or 2, out=out / "compile.json")
+        bench_compile(
+            config=args.config, runs=args.repeats or 2, devices=counts, out=out / "compile.json"
+        )
         return 0
     if args.what == "devices":
         from jaxwalk.bench import bench_devices
@@ -269,7 +271,7 @@ def cmd_bench(args) -> int:
             config=args.config,
             starts=args.starts or 16,
             pool=pools[0],
-            counts=counts,
+            counts=counts or (1, 2),
             repeats=args.repeats or 1,
             out=out,
         )
@@ -1127,8 +1129,10 @@ def main(argv=None) -> int:
     )
     b.add_argument(
         "--devices",
-        default="1,2",
-        help="devices: CPU device counts to compare ($JAXWALK_HOST_DEVICES of each run)",
+        default=None,
+        help="devices: CPU device counts to compare ($JAXWALK_HOST_DEVICES of each run, default "
+        "1,2); compile: the device count of each run, one run per entry (default: --repeats "
+        "runs at the machine's default)",
     )
     b.add_argument(
         "--pool",
