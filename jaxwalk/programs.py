@@ -16,18 +16,20 @@ off. Not $XLA_FLAGS: they act on XLA's compile of the program, not on the traced
 changed source file makes new keys; stale files are never read again (delete the folder to
 reclaim the space). A file that cannot be read is traced again and written anew.
 
-On CPU the compiled program is kept here too, once for every device and process. jax's
+On CPU the compiled program is kept here too, once for every device of a process. jax's
 persistent cache keys an executable by its device assignment and by $XLA_FLAGS, the host device
-count among them, and only process 0 of a multi-process run writes it: so each device of a
-process compiled the same program again (side by side, each compile's memory on top of the
-others': 16.7 GB for the Berkeley Humanoid's two), a run under another device count compiled
-everything again, and every process but the first compiled on every run. Here one device
-compiles a program, its executable is stored (`<key>.<machine>.xla`, the machine being the
-CPU's features and the other XLA flags) and every other device, process and later run loads
-those bytes onto its own device: the same executable, so the same arithmetic on every device by
-construction. (jax.experimental.serialize_executable with the device assignment replaced, as
-jax 0.10.2 is pinned.) Elsewhere (GPU) jax's cache serves every device already, and the
-programs run through jax.jit as before.
+count among them: so each device of a process compiled the same program again (side by side,
+each compile's memory on top of the others': 16.7 GB for the Berkeley Humanoid's two), and a
+run under another device count compiled everything again. Here one device compiles a program,
+its executable is stored (`<key>.<machine>.xla`, the machine being the CPU's features and the
+other XLA flags) and every other device and later run loads those bytes onto its own device
+(jax.experimental.serialize_executable with the device assignment replaced; jax 0.10.2 is
+pinned): the same executable, so the same arithmetic on every device by construction.
+Not in a multi-process run (jax.distributed), which keeps jax's own cache: there a process
+that loaded an executable another process had compiled crashed in its first step (SIGSEGV), and
+with each process keeping its own, XLA's CPU runtime failed to find a fused kernel's function
+in the loaded code ("Function broadcast_multiply_fusion not found"). Elsewhere (GPU) jax's
+cache serves every device already, and the programs run through jax.jit as before.
 """
 
 from __future__ import annotations
@@ -102,7 +104,11 @@ class _Program:
         self.lock = threading.Lock()  # one compile per program; the devices load side by side
 
     def __call__(self, leaves):
-        if jax.default_backend() != "cpu" or any(isinstance(x, jax.core.Tracer) for x in leaves):
+        if (
+            jax.default_backend() != "cpu"
+            or jax.process_count() > 1
+            or any(isinstance(x, jax.core.Tracer) for x in leaves)
+        ):
             return self.jitted(*leaves)
         device = _device_of(leaves)
         if device is None:  # spread over devices: jax's own placement
@@ -160,13 +166,12 @@ def relocated(blob: bytes, device):
     """The executable `serialize`d (compressed) on one device, loaded onto `device`: XLA's CPU
     code does not depend on which device runs it, only the device assignment the executable was
     built with names one, so it is replaced by this device's."""
+    from jax._src import compiler
     from jax._src.lib import _jax
-    from jax._src.lib import xla_client as xc
     from jax.experimental import serialize_executable
 
     payload, in_tree, out_tree = pickle.loads(zlib.decompress(blob))
-    options = xc.CompileOptions()
-    options.device_assignment = xc.DeviceAssignment.create(np.array([[device.id]]))
+    options = compiler.get_compile_options(1, 1, np.array([[device.id]]), backend=device.client)
 
     class Unpickler(serialize_executable._JaxPjrtUnpickler):
         def persistent_load(self, pid):
