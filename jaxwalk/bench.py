@@ -982,7 +982,7 @@ def _run_child(cmd: list[str], log_path: Path, env: dict, what: str):
 
 
 def bench_compile(
-    config: str = "sweeps/compile_bench.toml", runs: int = 2, devices=None, out=None
+    config: str = "sweeps/compile_bench.toml", runs: int = 2, devices=None, pool=None, out=None
 ) -> dict:
     """What compiling costs a sweep: `jaxwalk sweep config` run `runs` times one after the
     other, each in its own process, all on one compilation cache that starts empty (a folder of
@@ -990,10 +990,11 @@ def bench_compile(
     later ones find it all stored (`programs.py`: the traced programs and, on CPU, their
     executables; jax's persistent cache: XLA's code of the rest). `devices`: the CPU device
     count of each run ($JAXWALK_HOST_DEVICES; one run per entry), else the default of every
-    run. Per run: wall seconds, the solve's compile as the sweep logs it (the first chunk's
-    programs: start, solve and refill, loaded or traced, and their XLA code), the guesses' time
-    (their program, then the IK), the stored programs traced and loaded, the executables
-    compiled and loaded, and the process's peak RSS. Writes `out` (JSON)."""
+    run; `pool`: the sweeps' --pool (lanes per device: equal lanes per device under two device
+    counts make the same programs). Per run: wall seconds, the solve's compile as the sweep
+    logs it (the first chunk's programs: start, solve and refill, loaded or traced, and their
+    XLA code), the guesses' time (their program, then the IK), the stored programs traced and
+    loaded, the executables compiled and loaded, and the process's peak RSS. Writes `out`."""
     import shutil
     import sys
     import tempfile
@@ -1014,6 +1015,7 @@ def bench_compile(
             log_path = scratch / f"run{i}.log"
             cmd = [sys.executable, "-m", "jaxwalk.cli", "sweep", str(config)]
             cmd += ["--out", str(scratch / f"out{i}")]
+            cmd += ["--pool", str(pool)] if pool is not None else []
             wall, usage = _run_child(cmd, log_path, env, f"run {i} of {config}")
             text = log_path.read_text()
             solve = _SOLVE_LINE.search(text)
@@ -1045,6 +1047,7 @@ def bench_compile(
         "config": str(config),
         "cases": len(cases),
         "starts_per_case": cases[0].n_starts,
+        "pool": pool,
         "machine": {**search._machine(), "python": platform.python_version()},
         "runs": rows,
     }

@@ -261,7 +261,11 @@ def cmd_bench(args) -> int:
         from jaxwalk.bench import bench_compile
 
         bench_compile(
-            config=args.config, runs=args.repeats or 2, devices=counts, out=out / "compile.json"
+            config=args.config,
+            runs=args.repeats or 2,
+            devices=counts,
+            pool=pools[0],
+            out=out / "compile.json",
         )
         return 0
     if args.what == "devices":
@@ -1138,7 +1142,8 @@ def main(argv=None) -> int:
         "--pool",
         default="64",
         help="search: lanes per device of the batched solve (refilled); a list (8,16,32,64) "
-        "runs the search once per size and writes pool.json, pool.md and pool.png",
+        "runs the search once per size and writes pool.json, pool.md and pool.png; compile: "
+        "the --pool of every run of the sweep",
     )
     wk = _command(
         sub,
