@@ -958,7 +958,7 @@ def bench_trip(config: str = "sweeps/paper.toml", lanes: int = 64, repeats: int 
 
 _SOLVE_LINE = re.compile(
     r"compiled the batched solve in ([0-9.]+) s \(stored programs so far: (\d+) traced, "
-    r"(\d+) loaded(?:; executables: (\d+) compiled, (\d+) loaded)?\)"
+    r"(\d+) loaded\)"
 )
 _GUESS_LINE = re.compile(r"guesses: .*, ([0-9.]+) s$")
 
@@ -987,14 +987,14 @@ def bench_compile(
     """What compiling costs a sweep: `jaxwalk sweep config` run `runs` times one after the
     other, each in its own process, all on one compilation cache that starts empty (a folder of
     this run's own, deleted after), so the first run traces and compiles everything and the
-    later ones find it all stored (`programs.py`: the traced programs and, on CPU, their
-    executables; jax's persistent cache: XLA's code of the rest). `devices`: the CPU device
+    later ones find it all stored (`programs.py`: the traced programs; jax's persistent cache:
+    XLA's code). `devices`: the CPU device
     count of each run ($JAXWALK_HOST_DEVICES; one run per entry), else the default of every
     run; `pool`: the sweeps' --pool (lanes per device: equal lanes per device under two device
     counts make the same programs). Per run: wall seconds, the solve's compile as the sweep
     logs it (the first chunk's programs: start, solve and refill, loaded or traced, and their
     XLA code), the guesses' time (their program, then the IK), the stored programs traced and
-    loaded, the executables compiled and loaded, and the process's peak RSS. Writes `out`."""
+    loaded, and the process's peak RSS. Writes `out` (JSON)."""
     import shutil
     import sys
     import tempfile
@@ -1028,8 +1028,6 @@ def bench_compile(
                 "guesses_s": sum(guesses),
                 "programs_traced": int(solve.group(2)),
                 "programs_loaded": int(solve.group(3)),
-                "executables_compiled": int(solve.group(4) or 0),
-                "executables_loaded": int(solve.group(5) or 0),
                 "devices": _DEVICES_LINE.search(text).group(1),
                 "peak_rss_gb": usage.ru_maxrss / 2**20,  # kB on Linux
             }
@@ -1038,8 +1036,7 @@ def bench_compile(
                 f"run {i + 1} ({row['devices']}): wall {wall:.1f} s, solve compiled in "
                 f"{row['solve_compile_s']:.1f} s, guesses {row['guesses_s']:.1f} s, stored "
                 f"programs {row['programs_traced']} traced / {row['programs_loaded']} loaded, "
-                f"executables {row['executables_compiled']} compiled / "
-                f"{row['executables_loaded']} loaded, peak RSS {row['peak_rss_gb']:.1f} GB"
+                f"peak RSS {row['peak_rss_gb']:.1f} GB"
             )
     finally:
         shutil.rmtree(scratch, ignore_errors=True)

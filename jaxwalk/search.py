@@ -494,9 +494,8 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
         jax.block_until_ready(refill(h, h, zero[k] > 0))
         return h
 
-    # each device loads its own copy of the executables, side by side in threads (XLA's compile
-    # and load let go of the GIL); on CPU the first device to need a program compiles it once
-    # and the others load its executable (programs._Program)
+    # each device loads its own copy of the executables, from the persistent cache where it has
+    # them: side by side in threads (XLA's compile and load let go of the GIL)
     with ThreadPoolExecutor(n_dev) as threads:
         held = list(threads.map(load, range(n_dev)))
     compile_s = time.perf_counter() - t1
@@ -504,8 +503,6 @@ def run_pool(jobs, settings, *, pool=POOL, log=print, progress=True, hosts=None)
         f" in each of {hosts.count} processes" if hosts.count > 1 else ""
     )
     stored = ", ".join(f"{v} {k}" for k, v in programs.counts.items())
-    if any(programs.executables.values()):  # CPU: compiled by one device, loaded by the others
-        stored += "; executables: " + ", ".join(f"{v} {k}" for k, v in programs.executables.items())
     log(
         f"  compiled the batched solve in {compile_s:.1f} s (stored programs so far: {stored}); "
         f"solving in {b} lanes ({where})..."

@@ -5,10 +5,6 @@ and anything the trace depends on makes another key."""
 import copy
 import dataclasses
 import functools
-import json
-import os
-import subprocess
-import sys
 import warnings
 
 import jax
@@ -30,7 +26,6 @@ def store(tmp_path, monkeypatch):
     monkeypatch.setattr(programs, "folder", lambda: tmp_path)
     monkeypatch.setattr(programs, "_calls", {})
     monkeypatch.setattr(programs, "counts", {"traced": 0, "loaded": 0})
-    monkeypatch.setattr(programs, "executables", {"compiled": 0, "loaded": 0})
 
     def forget():
         programs._calls.clear()
@@ -108,72 +103,3 @@ def test_a_robot_is_keyed_by_its_model_and_spec_numbers_not_its_identity(biped):
     assert programs.robot_digest(dataclasses.replace(robot, torque_limit=limits)) != (
         programs.robot_digest(robot)
     )
-
-
-cpu_only = pytest.mark.skipif(jax.default_backend() != "cpu", reason="CPU executables only")
-
-
-@cpu_only
-def test_a_cpu_executable_is_compiled_once_then_loaded_from_the_store(store):
-    folder, forget = store
-    args = _args()
-    first = programs.call("poly", _poly, args, (3,))
-    assert programs.executables == {"compiled": 1, "loaded": 0}
-    (path,) = folder.glob("poly-*.xla")
-    forget()  # another process: the stored executable, not compiled again, the same bytes
-    again = programs.call("poly", _poly, args, (3,))
-    assert programs.executables == {"compiled": 1, "loaded": 1}
-    assert np.asarray(again["y"]).tobytes() == np.asarray(first["y"]).tobytes()
-    path.write_bytes(b"not an executable")
-    forget()
-    with pytest.warns(UserWarning, match="unreadable executable"):
-        out = programs.call("poly", _poly, args, (3,))
-    assert programs.executables == {"compiled": 2, "loaded": 1}
-    assert np.asarray(out["y"]).tobytes() == np.asarray(first["y"]).tobytes()
-    assert path.read_bytes() != b"not an executable"  # written anew
-    assert not list(folder.glob(".*tmp"))
-
-
-_ON_EVERY_DEVICE = """
-import json, sys
-sys.path.insert(0, sys.argv[1])
-from jaxwalk import runtime
-runtime.setup_jax(x64=True)
-import jax, numpy as np
-from jaxwalk import programs
-from test_programs import _args, _poly
-ys, plain = [], []
-for d in jax.devices():
-    args = jax.device_put(_args(), d)
-    out = programs.call("poly", _poly, args, (3,))
-    ys.append(np.asarray(out["y"]).tobytes().hex())
-    plain.append(np.asarray(_poly(*args, 3)["y"]).tobytes().hex())
-    assert out["y"].devices() == {d}, (out["y"].devices(), d)
-print(json.dumps({"devices": len(jax.devices()), "executables": programs.executables,
-                  "traced": programs.counts["traced"], "ys": ys, "plain": plain}))
-"""
-
-
-@cpu_only
-def test_every_device_process_and_device_count_runs_the_executable_one_device_compiled(tmp_path):
-    """Processes of 2 forced host devices, then of 1, on one store: the first process compiles
-    the program on its first device and loads that executable onto its second; the later ones
-    compile nothing, also under the other device count (jax's own cache keys both by the device
-    and by the count). Every device computes the bytes jax.jit computes there."""
-
-    def process(devices):
-        env = dict(os.environ, JAXWALK_CACHE=str(tmp_path), JAXWALK_HOST_DEVICES=str(devices))
-        env.pop("XLA_FLAGS", None)
-        code = [sys.executable, "-c", _ON_EVERY_DEVICE, os.path.dirname(__file__)]
-        out = subprocess.run(code, env=env, capture_output=True, text=True, check=True)
-        return json.loads(out.stdout.splitlines()[-1])
-
-    first, second, one = process(2), process(2), process(1)
-    assert first["devices"] == second["devices"] == 2 and one["devices"] == 1
-    assert first["executables"] == {"compiled": 1, "loaded": 1} and first["traced"] == 1
-    assert second["executables"] == {"compiled": 0, "loaded": 2} and second["traced"] == 0
-    assert one["executables"] == {"compiled": 0, "loaded": 1}
-    for run in (first, second, one):
-        assert run["ys"] == run["plain"]
-    assert len(set(first["ys"] + second["ys"] + one["ys"])) == 1
-    assert len(list((tmp_path / "programs").glob("poly-*.xla"))) == 1

@@ -10,9 +10,8 @@ nothing. The third case, made by the rerun in lanes that seed1's starts had used
 repeats the first, made by the killed process: the same bytes.
 
 Slow (-m slow): the sweep again on two forced host devices (2 lanes each), and in two processes
-of two devices each, byte for byte the same. The two-device child loads the executables of
-SMALL's programs that one device compiled (`programs.py`); the two processes keep jax's own
-cache, keyed by the device count, and compile every program afresh.
+of two devices each, byte for byte the same. Those children compile every program afresh (the
+device count is an XLA flag, part of every program's cache key): about 7 minutes here.
 """
 
 import dataclasses

@@ -16,6 +16,10 @@ lines = [
     "in processes of their own on one cache that starts empty; the commit before the change",
     "(8bcaa2c) first, then the change.",
     "",
+    "The stored executables were removed after these runs: a one-device sweep resuming a killed",
+    "one failed to run the executables the killed process had stored (README: \"One compile for",
+    "every device, measured and removed\").",
+    "",
 ]
 for title, folder in parts:
     if not (folder / "compile.json").exists():
