@@ -961,8 +961,6 @@ _SOLVE_LINE = re.compile(
     r"(\d+) loaded\)"
 )
 _GUESS_LINE = re.compile(r"guesses: .*, ([0-9.]+) s$")
-
-
 _DEVICES_LINE = re.compile(r"solving in \d+ lanes \(([^)]*)\)")
 
 
@@ -988,13 +986,13 @@ def bench_compile(
     other, each in its own process, all on one compilation cache that starts empty (a folder of
     this run's own, deleted after), so the first run traces and compiles everything and the
     later ones find it all stored (`programs.py`: the traced programs; jax's persistent cache:
-    XLA's code). `devices`: the CPU device
-    count of each run ($JAXWALK_HOST_DEVICES; one run per entry), else the default of every
-    run; `pool`: the sweeps' --pool (lanes per device: equal lanes per device under two device
-    counts make the same programs). Per run: wall seconds, the solve's compile as the sweep
-    logs it (the first chunk's programs: start, solve and refill, loaded or traced, and their
-    XLA code), the guesses' time (their program, then the IK), the stored programs traced and
-    loaded, and the process's peak RSS. Writes `out` (JSON)."""
+    XLA's code). `devices`: the CPU device count of each run ($JAXWALK_HOST_DEVICES; one run
+    per entry), else the default of every run; `pool`: the sweeps' --pool (lanes per device:
+    equal lanes per device under two device counts make the same programs). Per run: wall
+    seconds, the solve's compile as the sweep logs it (the first chunk's programs: start, solve
+    and refill, loaded or traced, and their XLA code), the guesses' time (their program, then
+    the IK), the stored programs traced and loaded, and the process's peak RSS. Writes `out`
+    (JSON)."""
     import shutil
     import sys
     import tempfile
