@@ -17,6 +17,7 @@ import dataclasses
 import functools
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -162,8 +163,44 @@ def _hinge_motion(frame_rot, frame_pos, seg: Hinge):
     return a, sp.cross(x, a)
 
 
+def _cos_sin(q):
+    """cos q and sin q, on a CPU each computed once.
+
+    XLA's CPU fusion copies an elementwise sine into every fusion that reads it (its input is
+    no larger than its output, so by XLA's measure the copy adds no memory traffic): in a
+    linearisation of the paper layout the trace's 48 sines became 3401 in the compiled program,
+    and a quarter of its time went to libm's sincos. There a loop whose trip count XLA cannot
+    read (one trip; two where q's first entry is NaN, to the same values) computes them in a
+    computation of its own, which no fusion reaches into, and the derivative rule reuses
+    them. Elsewhere (GPU) the plain functions: a loop there costs a device-to-host copy of
+    its condition per trip."""
+    if jax.default_backend() != "cpu":
+        return jnp.cos(q), jnp.sin(q)
+    return _cos_sin_once(q)
+
+
+@jax.custom_jvp
+def _cos_sin_once(q):
+    first = q.reshape(-1)[0]
+    trips = 1 + (first != first).astype(jnp.int32)
+
+    def body(carry):
+        i, _, _ = carry
+        return i + 1, jnp.cos(q), jnp.sin(q)
+
+    _, c, s = jax.lax.while_loop(lambda carry: carry[0] < trips, body, (0, q, q))
+    return c, s
+
+
+@_cos_sin_once.defjvp
+def _cos_sin_jvp(primals, tangents):
+    (q,), (t,) = primals, tangents
+    c, s = _cos_sin_once(q)
+    return (c, s), (-s * t, c * t)
+
+
 def _rot_of(seg: Hinge, q):
-    return sp.axis_rotation(seg.axis, jnp.cos(q), jnp.sin(q))
+    return sp.axis_rotation(seg.axis, *_cos_sin(q))
 
 
 def _forward(st: BodyState, seg, qs, motions):
